@@ -31,7 +31,7 @@ def _size(text: str) -> tuple[int, int]:
 def cmd_generate(args) -> int:
     from tqdm import tqdm
 
-    from model.world.dataset import DEFAULT_NUM, shard_jobs, write_index
+    from model.world.dataset import DEFAULT_NUM, run_indexed, shard_jobs, write_index
 
     num = args.num if args.num is not None else DEFAULT_NUM[args.split]
     if num <= 0:
@@ -42,30 +42,19 @@ def cmd_generate(args) -> int:
     jobs = shard_jobs(str(root), args.split, num, args.seed, args.image_size)
     workers = max(1, min(args.workers, len(jobs)))
     summaries = [None] * len(jobs)
-    bar = tqdm(
-        total=num,
-        unit="sample",
-        desc=f"{args.split} {args.image_size[0]}x{args.image_size[1]}",
-        smoothing=0.05,
-    )
+    desc = f"{args.split} {args.image_size[0]}x{args.image_size[1]}"
+    # the pool exists before the bar, so no worker inherits tqdm's lock half-made
     with get_context("spawn").Pool(workers) if workers > 1 else _Inline() as pool:
-        for i, summary in pool.imap_unordered(_run_job, list(enumerate(jobs))):
-            summaries[i] = summary
-            bar.update(summary["samples"])
-    bar.close()
+        with tqdm(total=num, unit="sample", desc=desc, smoothing=0.05) as bar:
+            for i, summary in pool.imap_unordered(run_indexed, list(enumerate(jobs))):
+                summaries[i] = summary
+                bar.update(summary["samples"])
     total = write_index(root, args.split, jobs, summaries)
     print(f"wrote {total['samples']} samples in {len(jobs)} shards to {root}")
     print(f"perception-critical share: {total['critical_share']:.1%}")
     print("tagged samples: " + ", ".join(f"{t}={n}" for t, n in total["tags"].items()))
     print("scenarios: " + ", ".join(f"{s}={n}" for s, n in total["scenarios"].items()))
     return 0
-
-
-def _run_job(item):
-    from model.world.dataset import write_shard
-
-    i, job = item
-    return i, write_shard(job)
 
 
 class _Inline:

@@ -61,14 +61,14 @@ WEIGHTS = {
         "three_point_turn": 0.0,
     },
     "val": {
-        "cruise": 0.07,
-        "follow": 0.08,
-        "lead_braking": 0.09,
-        "pedestrian_crossing": 0.09,
-        "turning": 0.18,
-        "overtake": 0.16,
-        "resume_from_stop": 0.17,
-        "three_point_turn": 0.16,
+        "cruise": 0.05,
+        "follow": 0.06,
+        "lead_braking": 0.08,
+        "pedestrian_crossing": 0.08,
+        "turning": 0.17,
+        "overtake": 0.12,
+        "resume_from_stop": 0.27,
+        "three_point_turn": 0.17,
     },
 }
 
@@ -179,6 +179,12 @@ def write_shard(job: ShardJob) -> dict:
     tmp.write_text("".join(json.dumps(m) + "\n" for m in metas))
     os.replace(tmp, meta_path)  # last: its presence marks the shard complete
     return _summary(metas)
+
+
+def run_indexed(item: tuple[int, ShardJob]) -> tuple[int, dict]:
+    """``write_shard`` for a process pool: keeps the job's position with its summary."""
+    i, job = item
+    return i, write_shard(job)
 
 
 def _summary(metas: list[dict]) -> dict:

@@ -99,14 +99,14 @@ def add_traffic(setup: Setup, rng, n: int, avoid_ego_lane: bool = True) -> None:
     placed = [ego_xy] + [np.array(a.route.path.pose(a.s)[0]) for a in setup.agents if a.route is not None]
     # nobody but the ego drives into a dead end
     routes = [r for r in setup.layout.routes if setup.layout.kind != "dead_end" or not r.forward]
-    for _ in range(n * 4):
+    for _ in range(n * 8):
         if n <= 0 or not routes:
             break
         route = routes[int(rng.integers(len(routes)))]
         start_max = route.junction[0] - 8.0 if route.junction else route.path.length - 60.0
         s = float(rng.uniform(20.0, max(21.0, start_max)))
         xy = route.path.pose(s)[0]
-        if np.linalg.norm(xy - ego_xy) > 90.0 or not _free(xy, placed, 14.0):
+        if np.linalg.norm(xy - ego_xy) > 110.0 or not _free(xy, placed, 12.0):
             continue
         same_lane = (
             route.road == ego.route.road
@@ -123,7 +123,7 @@ def add_traffic(setup: Setup, rng, n: int, avoid_ego_lane: bool = True) -> None:
         n -= 1
 
 
-def add_roadside(setup: Setup, rng, parked: float = 0.35, walkers: int = 3, barriers: int = 1) -> None:
+def add_roadside(setup: Setup, rng, parked: float = 0.5, walkers: int = 4, barriers: int = 2) -> None:
     """Parked cars on wide shoulders, pedestrians on the sidewalks, barriers at the kerb."""
     lay = setup.layout
     ego_xy = np.array(setup.ego.route.path.pose(setup.ego.s)[0])
@@ -207,7 +207,7 @@ def build_setup(scenario: str, rng: np.random.Generator) -> Setup:
             lead = _driver(route, s + gap + 3.0, _vehicle_cls(rng), rng, v0=lead_v0, **kw)
             lead.v = min(ego.v, lead_v0)
             setup.agents.append(lead)
-        add_traffic(setup, rng, int(rng.integers(2, 8)))
+        add_traffic(setup, rng, int(rng.integers(3, 11)))
     elif scenario == "pedestrian_crossing":
         kind = straightish if rng.random() < 0.6 else rng.choice(["cross", "tee"])
         layout = build_layout(kind, rng, ego_s=HALF - 80.0)
@@ -244,14 +244,14 @@ def build_setup(scenario: str, rng: np.random.Generator) -> Setup:
             start = max(0.3, arrive - float(lead)) + 1.2 * k
             setup.agents.append(_crossing_walker(layout, line, rng, start, reckless))
         setup.key_event = "walker"
-        add_traffic(setup, rng, int(rng.integers(1, 6)))
+        add_traffic(setup, rng, int(rng.integers(3, 11)))
     elif scenario == "turning":
         layout = build_layout(str(rng.choice(["cross", "tee"])), rng)
         route = rng.choice(_ego_routes(layout, int(rng.choice([LEFT, RIGHT]))))
         s = route.junction[0] - float(rng.uniform(20.0, 55.0))
         ego = _make_ego(route, s, float(rng.uniform(4.0, 9.0)), rng)
         setup = Setup(scenario, layout, ego, key_event="junction")
-        add_traffic(setup, rng, int(rng.integers(2, 9)))
+        add_traffic(setup, rng, int(rng.integers(3, 11)))
     elif scenario == "overtake":
         layout = build_layout("straight", rng, lanes=1, dashed=True)
         route = _ego_routes(layout)[0]
@@ -276,7 +276,7 @@ def build_setup(scenario: str, rng: np.random.Generator) -> Setup:
         lead.v = 0.0
         setup.agents.append(lead)
         setup.key = go + 0.5
-        add_traffic(setup, rng, int(rng.integers(1, 7)))
+        add_traffic(setup, rng, int(rng.integers(2, 9)))
     elif scenario == "three_point_turn":
         layout = build_layout("dead_end", rng, lanes=1, shoulder=float(rng.uniform(0.9, 2.6)))
         route = _ego_routes(layout)[0]

@@ -38,6 +38,7 @@ class Scene:
     seed: int
     route0: Route  # the ego's route at the start (a three-point turn switches it)
     cap0: np.ndarray
+    rejected: tuple[str, ...] = ()  # why earlier attempts at this seed were thrown away
 
     @property
     def frame_steps(self) -> np.ndarray:
@@ -90,8 +91,12 @@ def check_drive(setup: Setup, log: Log, lo: int, hi: int) -> None:
 
 def simulate_scene(scenario: str, seed: int) -> Scene:
     """The scene of this scenario and seed: deterministic, retried on a rejected run."""
-    last = None
+    last: Exception | None = None
+    reasons: list[str] = []
     for attempt in range(ATTEMPTS):
+        if last is not None:
+            reasons.append(str(last))
+        last = None
         rng = np.random.default_rng([seed, attempt])
         setup = build_setup(scenario, rng)
         route0, cap0 = setup.ego.route, setup.ego.v_cap
@@ -126,7 +131,7 @@ def simulate_scene(scenario: str, seed: int) -> Scene:
         except SceneRejected as err:
             last = err
             continue
-        return Scene(setup, log, start, seed, route0, cap0)
+        return Scene(setup, log, start, seed, route0, cap0, tuple(reasons))
     raise SceneRejected(f"{scenario} seed {seed}: no valid run in {ATTEMPTS} attempts ({last})")
 
 
