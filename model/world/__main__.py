@@ -44,11 +44,13 @@ def cmd_generate(args) -> int:
     summaries = [None] * len(jobs)
     desc = f"{args.split} {args.image_size[0]}x{args.image_size[1]}"
     # the pool exists before the bar, so no worker inherits tqdm's lock half-made
-    with get_context("spawn").Pool(workers) if workers > 1 else _Inline() as pool:
-        with tqdm(total=num, unit="sample", desc=desc, smoothing=0.05) as bar:
-            for i, summary in pool.imap_unordered(run_indexed, list(enumerate(jobs))):
-                summaries[i] = summary
-                bar.update(summary["samples"])
+    with (
+        get_context("spawn").Pool(workers) if workers > 1 else _Inline() as pool,
+        tqdm(total=num, unit="sample", desc=desc, smoothing=0.05) as bar,
+    ):
+        for i, summary in pool.imap_unordered(run_indexed, list(enumerate(jobs))):
+            summaries[i] = summary
+            bar.update(summary["samples"])
     total = write_index(root, args.split, jobs, summaries)
     print(f"wrote {total['samples']} samples in {len(jobs)} shards to {root}")
     print(f"perception-critical share: {total['critical_share']:.1%}")
