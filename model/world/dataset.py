@@ -22,9 +22,10 @@ from model.world.classes import SCENARIOS, TAGS
 from model.world.geometry import to_frame
 from model.world.labels import SceneLabeller
 from model.world.qa import make_qa
-from model.world.render import render, sample_style
+from model.world.render import render
 from model.world.scenes import FRAMES, Scene, SceneRejected, critical, simulate_scene
 from model.world.shapes import agent_parts, transform_parts
+from model.world.style import sample_style
 
 SPLITS = {"train": 0, "val": 1}
 DEFAULT_NUM = {"train": 20_000, "val": 3_000}

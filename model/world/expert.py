@@ -23,6 +23,7 @@ from model.world.traffic import DT, Idm, Snapshot, leader, speed_cap
 FRONT = EGO_LENGTH - EGO_REAR_OVERHANG  # rear axle to front bumper
 MAX_STEER = np.deg2rad(33.0)
 TURN_SPEED = 1.4  # m/s during the three-point turn
+BORROWED_REACH = 3.5  # m past the pass offset in which oncoming traffic must be clear (a lane)
 
 
 def _smooth(u: np.ndarray) -> np.ndarray:
@@ -84,7 +85,7 @@ class Ego:
 
 def plan_overtake(ego: Ego, snap: Snapshot, hazard: int, t: float) -> LateralPlan | None:
     """A pass around the stopped vehicle ``hazard`` if the oncoming lane stays clear meanwhile."""
-    path, lane_w = ego.route.path, 3.5
+    path = ego.route.path
     s_obs, lat_obs = path.project(snap.xy[hazard : hazard + 1])
     s_obs, lat_obs = float(s_obs[0]), float(lat_obs[0])
     half_len = snap.length[hazard] / 2
@@ -103,7 +104,7 @@ def plan_overtake(ego: Ego, snap: Snapshot, hazard: int, t: float) -> LateralPla
             continue
         s_k, lat_k = path.project(snap.xy[k : k + 1])
         s_k, lat_k = float(s_k[0]), float(lat_k[0])
-        if not -1.0 < lat_k < need + lane_w:  # neither in our lane nor the one we borrow
+        if not -1.0 < lat_k < need + BORROWED_REACH:  # neither in our lane nor the one we borrow
             continue
         tangent_yaw = np.interp(s_k, path.s, path.yaw)
         along = float(snap.vel[k] @ np.array([np.cos(tangent_yaw), np.sin(tangent_yaw)]))

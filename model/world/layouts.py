@@ -239,5 +239,5 @@ def build_layout(
     routes = _junction_routes(roads, arms)
     ped = tuple(_ped_line(road_a, s) for s in road_a.crossings) + tuple(_ped_line(road_b, s) for s in cross_b)
     park = _parking(road_a, [(20.0, qa[0] - 12.0)], rng) + _parking(road_b, [(20.0, qb[0] - 12.0)], rng)
-    rm = RoadMap(roads=roads, kind=kind, junction_center=(0.0, 0.0))
+    rm = RoadMap(roads=roads, kind=kind)
     return Layout(kind, rm, tuple(routes), ped, tuple(park))

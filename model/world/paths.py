@@ -70,9 +70,6 @@ class Path:
         lat = -d[:, 0] * np.sin(yaw) + d[:, 1] * np.cos(yaw)
         return self.s[i] + along, lat
 
-    def curvature_at(self, s) -> np.ndarray:
-        return np.interp(s, self.s, self.curvature)
-
     def speed_cap(self, v_max: float, a_lat: float, decel: float) -> np.ndarray:
         """Highest comfortable speed at each vertex [N]: lateral acceleration <= a_lat on curves,
         reached by braking at ``decel`` ahead of them (a backward pass over the path)."""

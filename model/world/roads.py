@@ -10,7 +10,7 @@ renderer stays crisp at any resolution and the labels agree with the pixels by c
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -173,8 +173,6 @@ class Polyline:
 class RoadMap:
     roads: tuple[Road, ...]
     kind: str = "straight"  # the layout's name, for tags and QA only
-    junction_center: tuple[float, float] | None = None
-    polylines: list[Polyline] = field(default_factory=list, compare=False)
 
     # -- point queries ------------------------------------------------------------------------
     def drivable(self, xy: np.ndarray, margin: float = 0.0) -> np.ndarray:

@@ -49,6 +49,11 @@ class Simulation:
         if ego.phase < 0:
             ego.pose = ego.route_pose()
 
+    def _rank(self, who) -> int:
+        """A stable order among participants for ties at a junction (never ``id``: it differs
+        between processes, and the data must not)."""
+        return len(self.agents) if who is self.ego else next(i for i, a in enumerate(self.agents) if a is who)
+
     # -- the shared picture of the road ---------------------------------------------------------
     def snapshot(self) -> Snapshot:
         xy, yaw, vel, length, width, walker = [], [], [], [], [], []
@@ -109,7 +114,7 @@ class Simulation:
             if st_q == "inside" or (
                 st_q == "queued"
                 and q.arrived is not None
-                and (q.arrived < who.arrived or (q.arrived == who.arrived and id(q) < id(who)))
+                and (q.arrived, self._rank(q)) < (who.arrived, self._rank(who))
             ):
                 return who.route.junction[0] - front - 0.5
         return np.inf

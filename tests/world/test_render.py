@@ -11,9 +11,10 @@ import pytest
 from model.world import render as render_mod
 from model.world.camera import CAMERAS, CameraRig, project
 from model.world.classes import AGENT_CLASSES, AGENT_SIZES
-from model.world.render import Style, render, render_buffers, sample_style
+from model.world.render import render, render_buffers
 from model.world.roads import RoadMap, StraightRoad
 from model.world.shapes import agent_parts, transform_parts
+from model.world.style import Style, sample_style
 
 FRONT = CAMERAS.index("CAM_FRONT")
 RED, BLUE = (1.0, 0.0, 0.0), (0.0, 0.0, 1.0)

@@ -99,3 +99,24 @@ def test_split_seeds_disjoint():
 
 def test_ego_dimensions_match_design():
     assert (EGO_LENGTH, EGO_WIDTH) == (4.084, 1.85)
+
+
+def _digest(seeds) -> str:
+    import hashlib
+
+    h = hashlib.sha256()
+    for seed in seeds:
+        scene = simulate_scene("turning", seed)
+        h.update(scene.log.ego.tobytes() + scene.log.agents.tobytes())
+    return h.hexdigest()
+
+
+def test_same_scene_in_another_process():
+    """Nothing may depend on the process (object ids, hash seeds): the data must reproduce."""
+    import subprocess
+    import sys
+
+    seeds = list(range(8))
+    code = f"from tests.world.test_scenes import _digest; print(_digest({seeds}))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == _digest(seeds)
