@@ -1,0 +1,248 @@
+"""The vision planner (the VAD-style branch of DiMA that plans at inference), top to bottom:
+
+    images (6 views) --backbone--> image features --lift (ego2img, grid_sample)--> BEV
+    BEV (+ previous BEV) --encoder--> BEV tokens B
+    agent queries x B --decoder--> agent tokens A --heads--> boxes, classes, velocities, futures
+    map queries   x B --decoder--> map tokens M   --heads--> polylines, classes
+    ego query x [A; M] --planning transformer--> E, P_vis --MLP--> 3 commands x 6 waypoints
+
+Everything exports to ONNX: no custom ops, no data-dependent Python control flow in forward.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from model.config import PlannerConfig
+
+RANGE_X, RANGE_Y = 30.0, 15.0  # perception range (DESIGN §3): x in [-30, 30], y in [-15, 15]
+NUM_CAMS = 6
+AGENT_CLASSES, MAP_CLASSES = 6, 3
+MEAN = (0.485, 0.456, 0.406)
+STD = (0.229, 0.224, 0.225)
+
+
+def conv_bn(c_in: int, c_out: int, stride: int = 1) -> nn.Sequential:
+    return nn.Sequential(nn.Conv2d(c_in, c_out, 3, stride, 1, bias=False), nn.BatchNorm2d(c_out), nn.ReLU())
+
+
+class Block(nn.Module):
+    """A strided conv then a residual conv: one backbone stage."""
+
+    def __init__(self, c_in: int, c_out: int, stride: int):
+        super().__init__()
+        self.down = conv_bn(c_in, c_out, stride)
+        self.conv = nn.Sequential(nn.Conv2d(c_out, c_out, 3, 1, 1, bias=False), nn.BatchNorm2d(c_out))
+
+    def forward(self, x: Tensor) -> Tensor:
+        x = self.down(x)
+        return F.relu(x + self.conv(x))
+
+
+class Backbone(nn.Module):
+    """Four stages (strides 2, 4, 8, 16) and a top-down merge into stride-8 features of width dim."""
+
+    def __init__(self, cfg: PlannerConfig):
+        super().__init__()
+        chans = (3, *cfg.channels)
+        self.stages = nn.ModuleList(Block(chans[i], chans[i + 1], 2) for i in range(len(cfg.channels)))
+        self.lateral = nn.Conv2d(cfg.channels[-2], cfg.dim, 1)
+        self.top = nn.Conv2d(cfg.channels[-1], cfg.dim, 1)
+        self.register_buffer("mean", torch.tensor(MEAN).view(1, 3, 1, 1) * 255.0, persistent=False)
+        self.register_buffer("std", torch.tensor(STD).view(1, 3, 1, 1) * 255.0, persistent=False)
+
+    def forward(self, images: Tensor) -> Tensor:
+        """images uint8 [N, 3, H, W] -> features [N, dim, H/8, W/8]."""
+        x = (images.float() - self.mean) / self.std  # normalisation lives in the graph
+        feats = []
+        for stage in self.stages:
+            x = stage(x)
+            feats.append(x)
+        top = F.interpolate(self.top(feats[-1]), size=feats[-2].shape[-2:], mode="nearest")
+        return self.lateral(feats[-2]) + top
+
+
+class BevLifter(nn.Module):
+    """BEVFormer-style spatial cross-attention, simplified: each BEV cell lifts a pillar of points,
+    projects them through ``ego2img`` into every view and averages the features sampled where a
+    point lands inside a view (masked elsewhere)."""
+
+    def __init__(self, cfg: PlannerConfig):
+        super().__init__()
+        nx, ny = cfg.bev_size
+        self.nx, self.ny, self.nz = nx, ny, len(cfg.pillar_heights)
+        self.image_size = cfg.image_size
+        xs = (torch.arange(nx) + 0.5) / nx * 2 * RANGE_X - RANGE_X
+        ys = (torch.arange(ny) + 0.5) / ny * 2 * RANGE_Y - RANGE_Y
+        zs = torch.tensor(cfg.pillar_heights)
+        gx, gy, gz = torch.meshgrid(xs, ys, zs, indexing="ij")
+        pts = torch.stack([gx, gy, gz, torch.ones_like(gx)], -1).reshape(-1, 4)  # [nx*ny*nz, 4]
+        self.register_buffer("points", pts, persistent=False)
+        self.pos = nn.Parameter(torch.randn(cfg.dim, nx, ny) * 0.02)
+
+    def forward(self, feats: Tensor, ego2img: Tensor) -> Tensor:
+        """feats [B*6, C, h, w], ego2img [B, 6, 4, 4] -> BEV [B, C, nx, ny]."""
+        b = ego2img.shape[0]
+        c = feats.shape[1]
+        proj = torch.einsum("bkij,nj->bkni", ego2img, self.points)  # [B, 6, N, 4]
+        depth = proj[..., 2]
+        uv = proj[..., :2] / depth.clamp(min=1e-3).unsqueeze(-1)
+        h_img, w_img = self.image_size
+        grid = torch.stack([uv[..., 0] / w_img * 2 - 1, uv[..., 1] / h_img * 2 - 1], -1)  # [B, 6, N, 2]
+        valid = (depth > 0.1) & (grid.abs() <= 1).all(-1)  # [B, 6, N]
+        grid = grid.reshape(b * NUM_CAMS, -1, 1, 2)
+        sampled = F.grid_sample(feats, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
+        sampled = sampled.reshape(b, NUM_CAMS, c, self.nx * self.ny, self.nz)  # [B, 6, C, cells, heights]
+        w = valid.reshape(b, NUM_CAMS, 1, self.nx * self.ny, self.nz).float()
+        bev = (sampled * w).sum((1, 4)) / w.sum((1, 4)).clamp(min=1.0)  # [B, C, cells]
+        return bev.reshape(b, c, self.nx, self.ny) + self.pos
+
+
+class DecoderLayer(nn.Module):
+    """Self-attention among queries, cross-attention to memory, feed-forward (post-norm, as DETR)."""
+
+    def __init__(self, dim: int, heads: int):
+        super().__init__()
+        self.self_attn = nn.MultiheadAttention(dim, heads, batch_first=True)
+        self.cross_attn = nn.MultiheadAttention(dim, heads, batch_first=True)
+        self.ffn = nn.Sequential(nn.Linear(dim, 2 * dim), nn.ReLU(), nn.Linear(2 * dim, dim))
+        self.norms = nn.ModuleList(nn.LayerNorm(dim) for _ in range(3))
+
+    def forward(self, q: Tensor, q_pos: Tensor, memory: Tensor, mem_pos: Tensor) -> Tensor:
+        """q [B, Q, C], memory [B, M, C] (with positional embeddings of the same shapes)."""
+        x = q + q_pos
+        q = self.norms[0](q + self.self_attn(x, x, q, need_weights=False)[0])
+        q = self.norms[1](q + self.cross_attn(q + q_pos, memory + mem_pos, memory, need_weights=False)[0])
+        return self.norms[2](q + self.ffn(q))
+
+
+def mlp(dim: int, out: int, hidden: int | None = None) -> nn.Sequential:
+    hidden = hidden or dim
+    return nn.Sequential(nn.Linear(dim, hidden), nn.ReLU(), nn.Linear(hidden, out))
+
+
+class QueryDecoder(nn.Module):
+    """Learned queries decoded against the BEV tokens (agents or map elements)."""
+
+    def __init__(self, num: int, dim: int, heads: int, layers: int):
+        super().__init__()
+        self.content = nn.Parameter(torch.randn(num, dim) * 0.02)
+        self.pos = nn.Parameter(torch.randn(num, dim) * 0.02)
+        self.layers = nn.ModuleList(DecoderLayer(dim, heads) for _ in range(layers))
+
+    def forward(self, bev: Tensor, bev_pos: Tensor) -> Tensor:
+        """bev [B, M, C] -> query tokens [B, Q, C]."""
+        b = bev.shape[0]
+        q = self.content.unsqueeze(0).expand(b, -1, -1)
+        pos = self.pos.unsqueeze(0).expand(b, -1, -1)
+        for layer in self.layers:
+            q = layer(q, pos, bev, bev_pos)
+        return q
+
+
+class Planner(nn.Module):
+    def __init__(self, cfg: PlannerConfig):
+        super().__init__()
+        self.cfg = cfg
+        d = cfg.dim
+        self.backbone = Backbone(cfg)
+        self.lift = BevLifter(cfg)
+        self.temporal = nn.Conv2d(2 * d + 1, d, 1) if cfg.temporal else None
+        self.bev_encoder = nn.Sequential(*(Block(d, d, 1) for _ in range(cfg.bev_layers)))
+        self.bev_agent_head = nn.Conv2d(d, AGENT_CLASSES, 1)  # dense auxiliary heads
+        self.bev_map_head = nn.Conv2d(d, MAP_CLASSES, 1)
+        self.agents = QueryDecoder(cfg.agent_queries, d, cfg.heads, cfg.decoder_layers)
+        self.maps = QueryDecoder(cfg.map_queries, d, cfg.heads, cfg.decoder_layers)
+        # agent heads: class logits, box (x, y, z, log l, log w, log h, sin, cos), velocity, future offsets
+        self.agent_cls = nn.Linear(d, AGENT_CLASSES)
+        self.agent_box = mlp(d, 8)
+        self.agent_vel = mlp(d, 2)
+        self.agent_motion = mlp(d, cfg.waypoints * 2)
+        self.map_cls = nn.Linear(d, MAP_CLASSES)
+        self.map_pts = mlp(d, cfg.map_points * 2, 2 * d)
+        self.box_pos = mlp(2, d)  # where an agent is, as a positional embedding for the planner
+        self.ego_query = nn.Parameter(torch.randn(1, 1, d) * 0.02)
+        self.ego_status = mlp(3, d) if cfg.use_ego_status else None
+        self.plan_layers = nn.ModuleList(DecoderLayer(d, cfg.heads) for _ in range(cfg.planner_layers))
+        self.plan_head = mlp(d, cfg.modes * cfg.waypoints * 2, 2 * d)
+
+    def forward(
+        self,
+        images: Tensor,
+        ego2img: Tensor,
+        command: Tensor,
+        ego_status: Tensor | None = None,
+        prev_bev: Tensor | None = None,
+        has_prev: Tensor | None = None,
+    ) -> dict[str, Tensor]:
+        """Plan one frame per batch element.
+
+        images uint8 [B, 6, 3, H, W]; ego2img float [B, 6, 4, 4]; command int64 [B] (0 right,
+        1 left, 2 straight); ego_status float [B, 3] (speed, accel, yaw rate; only if the config
+        uses it); prev_bev float [B, C, nx, ny] with has_prev float [B] (1 = use it).
+
+        Returns: trajectory [B, 6, 2] (the commanded mode), trajectories [B, 3, 6, 2], p_vis [B, C]
+        (penultimate planning features), the BEAM tokens bev_tokens [B, nx*ny, C], ego_tokens
+        [B, 1, C], agent_tokens [B, Qa, C], map_tokens [B, Qm, C]; bev [B, C, nx, ny] (the next
+        prev_bev); agent_logits [B, Qa, 6], agent_boxes [B, Qa, 8], agent_vel [B, Qa, 2],
+        agent_future [B, Qa, 6, 2] (absolute, ego frame); map_logits [B, Qm, 3], map_points
+        [B, Qm, P, 2]; bev_agent_logits [B, 6, nx, ny], bev_map_logits [B, 3, nx, ny].
+        """
+        cfg = self.cfg
+        b = images.shape[0]
+        h, w = images.shape[-2:]
+        feats = self.backbone(images.reshape(b * NUM_CAMS, 3, h, w))  # [B*6, C, h/8, w/8]
+        bev = self.lift(feats, ego2img)  # [B, C, nx, ny]
+        if self.temporal is not None:
+            if prev_bev is None:
+                prev_bev, has_prev = torch.zeros_like(bev), torch.zeros(b, device=bev.device)
+            keep = has_prev.float().view(b, 1, 1, 1)
+            bev = self.temporal(torch.cat([bev, prev_bev * keep, keep.expand(-1, 1, *bev.shape[-2:])], 1))
+        bev = self.bev_encoder(bev)
+        bev_tokens = bev.flatten(2).transpose(1, 2)  # [B, nx*ny, C]
+        bev_pos = self.lift.pos.flatten(1).t().unsqueeze(0).expand(b, -1, -1)
+
+        agent_tokens = self.agents(bev_tokens, bev_pos)  # [B, Qa, C]
+        map_tokens = self.maps(bev_tokens, bev_pos)  # [B, Qm, C]
+        scale = bev.new_tensor([RANGE_X, RANGE_Y])
+        box = self.agent_box(agent_tokens)
+        centers = torch.tanh(box[..., :2]) * scale  # [B, Qa, 2] metres
+        agent_boxes = torch.cat([centers, box[..., 2:]], -1)
+        offsets = self.agent_motion(agent_tokens).reshape(b, -1, cfg.waypoints, 2)
+        agent_future = centers.unsqueeze(2) + offsets.cumsum(2)
+        map_points = torch.tanh(self.map_pts(map_tokens)).reshape(b, -1, cfg.map_points, 2) * scale
+
+        ego = self.ego_query.expand(b, -1, -1)
+        if self.ego_status is not None:
+            ego = ego + self.ego_status(ego_status).unsqueeze(1)
+        scene = torch.cat([agent_tokens, map_tokens], 1)  # the ego attends agents and map
+        scene_pos = torch.cat(
+            [self.box_pos(centers / scale), self.maps.pos.unsqueeze(0).expand(b, -1, -1)], 1
+        )
+        zero = torch.zeros_like(ego)
+        for layer in self.plan_layers:
+            ego = layer(ego, zero, scene, scene_pos)
+        p_vis = ego[:, 0]  # [B, C]: what DiMA distils into
+        trajectories = self.plan_head(p_vis).reshape(b, cfg.modes, cfg.waypoints, 2).cumsum(2)
+        pick = command.long().view(b, 1, 1, 1).expand(-1, 1, cfg.waypoints, 2)
+        trajectory = trajectories.gather(1, pick).squeeze(1)
+        return {
+            "trajectory": trajectory,
+            "trajectories": trajectories,
+            "p_vis": p_vis,
+            "bev": bev,
+            "bev_tokens": bev_tokens,
+            "ego_tokens": ego,
+            "agent_tokens": agent_tokens,
+            "map_tokens": map_tokens,
+            "agent_logits": self.agent_cls(agent_tokens),
+            "agent_boxes": agent_boxes,
+            "agent_vel": self.agent_vel(agent_tokens),
+            "agent_future": agent_future,
+            "map_logits": self.map_cls(map_tokens),
+            "map_points": map_points,
+            "bev_agent_logits": self.bev_agent_head(bev),
+            "bev_map_logits": self.bev_map_head(bev),
+        }

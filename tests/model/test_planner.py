@@ -1,0 +1,51 @@
+"""The vision planner's forward pass: shapes, dtypes, the command's choice, config round trip."""
+
+import numpy as np
+import pytest
+import torch
+
+from model.config import BASE, CONFIGS, TINY, PlannerConfig
+from model.planner import Planner
+from model.world.camera import CameraRig
+
+
+def _inputs(cfg: PlannerConfig, b: int = 2):
+    h, w = cfg.image_size
+    images = torch.randint(0, 256, (b, 6, 3, h, w), dtype=torch.uint8)
+    ego2img = torch.from_numpy(np.stack([CameraRig.build(h, w).ego2img] * b))
+    return images, ego2img, torch.tensor([0, 2] * (b // 2))
+
+
+@pytest.mark.parametrize("cfg", [TINY, BASE], ids=["tiny", "base"])
+def test_forward_shapes(cfg):
+    torch.manual_seed(0)
+    model = Planner(cfg).eval()
+    images, ego2img, command = _inputs(cfg)
+    with torch.no_grad():
+        out = model(images, ego2img, command)
+        again = model(images, ego2img, command, prev_bev=out["bev"], has_prev=torch.ones(2))
+    nx, ny = cfg.bev_size
+    d = cfg.dim
+    expect = {
+        "trajectory": (2, 6, 2), "trajectories": (2, 3, 6, 2), "p_vis": (2, d), "bev": (2, d, nx, ny),
+        "bev_tokens": (2, nx * ny, d), "ego_tokens": (2, 1, d), "agent_tokens": (2, cfg.agent_queries, d),
+        "map_tokens": (2, cfg.map_queries, d), "agent_logits": (2, cfg.agent_queries, 6),
+        "agent_boxes": (2, cfg.agent_queries, 8), "agent_future": (2, cfg.agent_queries, 6, 2),
+        "map_logits": (2, cfg.map_queries, 3), "map_points": (2, cfg.map_queries, cfg.map_points, 2),
+        "bev_agent_logits": (2, 6, nx, ny), "bev_map_logits": (2, 3, nx, ny),
+    }  # fmt: skip
+    for key, shape in expect.items():
+        assert tuple(out[key].shape) == shape, key
+        assert out[key].dtype == torch.float32 and torch.isfinite(out[key]).all(), key
+    # the command picks its mode; the previous BEV changes the result
+    torch.testing.assert_close(out["trajectory"][0], out["trajectories"][0, 0])
+    torch.testing.assert_close(out["trajectory"][1], out["trajectories"][1, 2])
+    assert not torch.allclose(out["bev"], again["bev"])
+
+
+def test_config_round_trip_and_sizes():
+    for cfg in CONFIGS.values():
+        assert PlannerConfig.from_dict(cfg.to_dict()) == cfg
+    tiny = sum(p.numel() for p in Planner(TINY).parameters())
+    base = sum(p.numel() for p in Planner(BASE).parameters())
+    assert base > 2 * tiny
