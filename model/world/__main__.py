@@ -141,6 +141,35 @@ def cmd_bench(args) -> int:
     return 0
 
 
+def cmd_stats(args) -> int:
+    """What a generated split holds, and how much its futures need perception."""
+    import numpy as np
+
+    from model.world.reader import WorldReader
+
+    for split in args.split:
+        r = WorldReader(args.data, split)
+        fut = np.concatenate([lab["ego_future"] for lab in r._labels])  # [N, 6, 2]
+        status = np.concatenate([lab["ego_status"] for lab in r._labels])  # [N, 3]
+        # the best an ego-status-only extrapolation does: constant speed and yaw rate (a unicycle)
+        t = np.arange(1, fut.shape[1] + 1) * 0.5
+        v, w = status[:, :1], status[:, 2:3]
+        turning = np.abs(w) > 1e-3
+        safe_w = np.where(turning, w, 1.0)
+        x = np.where(turning, v / safe_w * np.sin(w * t), v * t)
+        y = np.where(turning, v / safe_w * (1 - np.cos(w * t)), 0.0)
+        err = np.hypot(fut[..., 0] - x, fut[..., 1] - y)
+        idx = r.index
+        print(f"{split}: {len(r)} samples, image size {idx['image_size'][0]}x{idx['image_size'][1]}")
+        print(f"  perception-critical (future != empty-road drive): {idx['critical_share']:.1%}")
+        print(
+            f"  future departs > 1 m from constant speed + yaw rate: {(err.max(1) > 1.0).mean():.1%}"
+            f" (its mean L2 at 3 s: {err[:, -1].mean():.2f} m)"
+        )
+        print("  tagged: " + ", ".join(f"{k}={n}" for k, n in idx["tags"].items()))
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m model.world", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="cmd", required=True)
@@ -163,6 +192,10 @@ def main(argv: list[str] | None = None) -> int:
     b.add_argument("--scenes", type=int, default=6)
     b.add_argument("--reader-samples", type=int, default=250)
     b.set_defaults(fn=cmd_bench)
+    st = sub.add_parser("stats", help="what generated splits hold")
+    st.add_argument("--data", required=True)
+    st.add_argument("--split", nargs="+", default=["train", "val"])
+    st.set_defaults(fn=cmd_stats)
     args = parser.parse_args(argv)
     return args.fn(args)
 

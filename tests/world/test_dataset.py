@@ -57,6 +57,12 @@ def test_generate_round_trips_through_reader(small_world):
     assert direct["qa"] == s["qa"] and direct["tags"] == s["tags"]
 
 
+def test_stats_command(small_world, capsys):
+    assert main(["stats", "--data", str(small_world)]) == 0
+    out = capsys.readouterr().out
+    assert "train: 30 samples" in out and "val: 25 samples" in out and "perception-critical" in out
+
+
 def test_neighbours_and_batches(small_world):
     reader = WorldReader(small_world, "train")
     assert reader.prev_index[0] == -1 and reader.next_index[0] == 1
