@@ -73,7 +73,6 @@ class BevLifter(nn.Module):
         super().__init__()
         nx, ny = cfg.bev_size
         self.nx, self.ny, self.nz = nx, ny, len(cfg.pillar_heights)
-        self.image_size = cfg.image_size
         xs = (torch.arange(nx) + 0.5) / nx * 2 * RANGE_X - RANGE_X
         ys = (torch.arange(ny) + 0.5) / ny * 2 * RANGE_Y - RANGE_Y
         zs = torch.tensor(cfg.pillar_heights)
@@ -82,14 +81,14 @@ class BevLifter(nn.Module):
         self.register_buffer("points", pts, persistent=False)
         self.pos = nn.Parameter(torch.randn(cfg.dim, nx, ny) * 0.02)
 
-    def forward(self, feats: Tensor, ego2img: Tensor) -> Tensor:
-        """feats [B*6, C, h, w], ego2img [B, 6, 4, 4] -> BEV [B, C, nx, ny]."""
+    def forward(self, feats: Tensor, ego2img: Tensor, image_hw: tuple[int, int]) -> Tensor:
+        """feats [B*6, C, h, w], ego2img [B, 6, 4, 4] for images of size image_hw -> BEV [B, C, nx, ny]."""
         b = ego2img.shape[0]
         c = feats.shape[1]
         proj = torch.einsum("bkij,nj->bkni", ego2img, self.points)  # [B, 6, N, 4]
         depth = proj[..., 2]
         uv = proj[..., :2] / depth.clamp(min=1e-3).unsqueeze(-1)
-        h_img, w_img = self.image_size
+        h_img, w_img = image_hw
         grid = torch.stack([uv[..., 0] / w_img * 2 - 1, uv[..., 1] / h_img * 2 - 1], -1)  # [B, 6, N, 2]
         valid = (depth > 0.1) & (grid.abs() <= 1).all(-1)  # [B, 6, N]
         grid = grid.reshape(b * NUM_CAMS, -1, 1, 2)
@@ -194,7 +193,7 @@ class Planner(nn.Module):
         b = images.shape[0]
         h, w = images.shape[-2:]
         feats = self.backbone(images.reshape(b * NUM_CAMS, 3, h, w))  # [B*6, C, h/8, w/8]
-        bev = self.lift(feats, ego2img)  # [B, C, nx, ny]
+        bev = self.lift(feats, ego2img, (h, w))  # [B, C, nx, ny]
         if self.temporal is not None:
             if prev_bev is None:
                 prev_bev, has_prev = torch.zeros_like(bev), torch.zeros(b, device=bev.device)
