@@ -1,0 +1,200 @@
+"""Train the vision planner (stage 1 of DiMA): ``python -m model.train --config tiny --data DIR --out DIR``.
+
+Progress bar with loss, samples/s and ETA; a JSONL metrics log; checkpoints (config, model,
+optimiser, scheduler, step, RNG state) every few minutes and at the end, so ``--resume``
+continues a stopped run from its last checkpoint. Multi-process data parallel with
+``torchrun --nproc_per_node N -m model.train ...`` (DDP; gloo on CPU, nccl on GPU).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+from pathlib import Path
+
+import torch
+import torch.distributed as dist
+from torch.utils.data import DataLoader, DistributedSampler
+
+from model.config import CONFIGS, PlannerConfig
+from model.criterion import Criterion
+from model.data import WorldDataset, collate
+from model.planner import Planner
+
+CHECKPOINT = "checkpoint.pt"
+
+
+def build_optimizer(model: torch.nn.Module, lr: float, total_steps: int, warmup: int = 200):
+    """AdamW (wd 0.01) with linear warm-up then cosine annealing, as the paper trains."""
+    opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=0.01)
+
+    def schedule(step: int) -> float:
+        if step < warmup:
+            return (step + 1) / warmup
+        return 0.5 * (1 + math.cos(math.pi * min(1.0, (step - warmup) / max(1, total_steps - warmup))))
+
+    return opt, torch.optim.lr_scheduler.LambdaLR(opt, schedule)
+
+
+def save_checkpoint(path: Path, cfg: PlannerConfig, model, opt, sched, step: int, args: dict) -> None:
+    state = {
+        "config": cfg.to_dict(), "model": model.state_dict(), "optimizer": opt.state_dict(),
+        "scheduler": sched.state_dict(), "step": step, "args": args, "rng": torch.get_rng_state(),
+    }  # fmt: skip
+    tmp = path.with_suffix(".tmp")
+    torch.save(state, tmp)
+    os.replace(tmp, path)  # a crash mid-write never leaves a broken checkpoint
+
+
+def load_model(path: str | Path, map_location: str = "cpu") -> tuple[Planner, dict]:
+    """Rebuild a planner from a checkpoint alone (its config travels with it)."""
+    state = torch.load(path, map_location=map_location, weights_only=False)
+    model = Planner(PlannerConfig.from_dict(state["config"]))
+    model.load_state_dict(state["model"])
+    return model, state
+
+
+def train_step(model, crit, batch: dict, cfg: PlannerConfig, gen: torch.Generator) -> dict[str, torch.Tensor]:
+    """Losses for one batch. The previous frame's BEV comes from running the encoder on the
+    previous keyframe (no gradient), and is withheld at random so a stream's first frame plans too."""
+    b = batch["images"].shape[0]
+    prev_bev, has_prev = None, None
+    if cfg.temporal:
+        keep = (torch.rand(b, generator=gen) >= cfg.prev_bev_drop).float() * batch["has_prev"]
+        with torch.no_grad():
+            prev_bev = model(batch["prev_images"], batch["ego2img"], batch["command"],
+                             batch["ego_status"], None, None)["bev"]  # fmt: skip
+        has_prev = keep
+    out = model(batch["images"], batch["ego2img"], batch["command"], batch["ego_status"], prev_bev, has_prev)
+    return crit(out, batch)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m model.train", description=__doc__.split("\n")[0])
+    p.add_argument("--config", choices=sorted(CONFIGS), required=True)
+    p.add_argument("--data", required=True, help="dataset folder written by `python -m model.world generate`")
+    p.add_argument("--out", required=True, help="run folder: checkpoint.pt and metrics.jsonl")
+    p.add_argument("--steps", type=int, default=20_000)
+    p.add_argument("--batch-size", type=int, default=8)
+    p.add_argument("--lr", type=float, default=2e-4)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--workers", type=int, default=2, help="data-loading processes")
+    p.add_argument("--checkpoint-minutes", type=float, default=5.0)
+    p.add_argument("--ego-status", action="store_true", help="the paper's '+' variant")
+    p.add_argument("--resume", action="store_true")
+    p.add_argument("--minutes", type=float, default=None, help="stop (with a checkpoint) after this long")
+    p.add_argument("--stop-at", type=int, default=None, help="stop (with a checkpoint) at this step")
+    args = p.parse_args(argv)
+
+    distributed = int(os.environ.get("WORLD_SIZE", "1")) > 1
+    if distributed:
+        dist.init_process_group("nccl" if args.device.startswith("cuda") else "gloo")
+    rank = dist.get_rank() if distributed else 0
+    out_dir = Path(args.out)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    ckpt = out_dir / CHECKPOINT
+    if ckpt.exists() and not args.resume:
+        print(f"{ckpt} exists: pass --resume to continue it, or choose another --out", file=sys.stderr)
+        return 2
+    try:
+        data = WorldDataset(args.data, "train")
+    except FileNotFoundError as err:
+        print(err, file=sys.stderr)
+        return 2
+
+    torch.manual_seed(args.seed + rank)
+    cfg = CONFIGS[args.config]
+    if args.ego_status:
+        cfg = PlannerConfig.from_dict({**cfg.to_dict(), "use_ego_status": True, "name": cfg.name + "+"})
+    step = 0
+    if args.resume and ckpt.exists():
+        state = torch.load(ckpt, map_location="cpu", weights_only=False)
+        cfg = PlannerConfig.from_dict(state["config"])
+    model = Planner(cfg).to(args.device)
+    crit = Criterion(cfg)
+    opt, sched = build_optimizer(model, args.lr, args.steps)
+    if args.resume and ckpt.exists():
+        model.load_state_dict(state["model"])
+        opt.load_state_dict(state["optimizer"])
+        sched.load_state_dict(state["scheduler"])
+        torch.set_rng_state(state["rng"])
+        step = state["step"]
+    ddp = torch.nn.parallel.DistributedDataParallel(model) if distributed else model
+    per_epoch = len(data) // (args.batch_size * (dist.get_world_size() if distributed else 1))
+    if per_epoch == 0:
+        print(f"{len(data)} samples are fewer than one batch of {args.batch_size}", file=sys.stderr)
+        return 2
+
+    def epoch_loader(epoch: int, skip: int) -> DataLoader:
+        """The epoch's batches in a seeded order, less the first ``skip`` (already trained on)."""
+        if distributed:  # resumes at the epoch's start: DDP runs restart whole epochs
+            sampler = DistributedSampler(data, seed=args.seed)
+            sampler.set_epoch(epoch)
+        else:
+            order = torch.randperm(
+                len(data), generator=torch.Generator().manual_seed(args.seed * 7919 + epoch)
+            )
+            sampler = order[skip * args.batch_size :].tolist()
+        return DataLoader(data, batch_size=args.batch_size, sampler=sampler, num_workers=args.workers,
+                          collate_fn=collate, drop_last=True)  # fmt: skip
+
+    gen = torch.Generator()  # previous-BEV drops, reseeded per step so a resumed run draws the same
+    log = open(out_dir / "metrics.jsonl", "a")  # noqa: SIM115 (kept open for the run)
+    bar = None
+    if rank == 0:
+        from tqdm import tqdm
+
+        bar = tqdm(total=args.steps, initial=step, unit="step", smoothing=0.05)
+    start = last_save = t0 = time.time()
+    stop_at = min(args.steps, args.stop_at or args.steps)
+    model.train()
+    while step < stop_at:
+        epoch = step // per_epoch
+        for batch in epoch_loader(epoch, 0 if distributed else step % per_epoch):
+            batch = {k: v.to(args.device) for k, v in batch.items()}
+            gen.manual_seed((args.seed * 1009 + rank) * 1_000_003 + step)
+            losses = train_step(ddp, crit, batch, cfg, gen)
+            loss = crit.total(losses)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
+            opt.step()
+            sched.step()
+            step += 1
+            if rank == 0:
+                rate = (
+                    args.batch_size
+                    * (dist.get_world_size() if distributed else 1)
+                    / max(time.time() - t0, 1e-6)
+                )
+                t0 = time.time()
+                bar.set_postfix(loss=f"{loss.item():.3f}", l1=f"{losses['plan_l1'].item():.2f}",
+                                samples_s=f"{rate:.1f}")  # fmt: skip
+                bar.update(1)
+                if step % 20 == 0 or step in (1, stop_at):
+                    row = {"step": step, "loss": loss.item(), "lr": sched.get_last_lr()[0]}
+                    log.write(json.dumps(row | {k: v.item() for k, v in losses.items()}) + "\n")
+                    log.flush()
+                timed_out = args.minutes is not None and time.time() - start > 60 * args.minutes
+                if timed_out:
+                    stop_at = step
+                if time.time() - last_save > 60 * args.checkpoint_minutes or step == stop_at:
+                    save_checkpoint(ckpt, cfg, model, opt, sched, step, vars(args))
+                    last_save = time.time()
+            if step >= stop_at or step % per_epoch == 0:
+                break
+    if bar is not None:
+        bar.close()
+    log.close()
+    if distributed:
+        dist.destroy_process_group()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
