@@ -58,10 +58,13 @@ def perfect(batch, cfg=TINY) -> dict[str, torch.Tensor]:
 
 
 def test_perfect_prediction_costs_nothing(batch):
-    crit = Criterion(TINY)
-    out = perfect(batch)
-    if int(batch["map_mask"].sum(1).max()) > TINY.map_queries:
-        pytest.skip("more map elements than queries in this batch")
+    from dataclasses import replace
+
+    from model.world.labels import MAX_AGENTS, MAX_MAP
+
+    cfg = replace(TINY, agent_queries=MAX_AGENTS, map_queries=MAX_MAP)  # room for every label
+    crit = Criterion(cfg)
+    out = perfect(batch, cfg)
     losses = crit(out, batch)
     assert set(losses) == set(TINY.weights.__dataclass_fields__)
     for name, value in losses.items():
