@@ -142,6 +142,8 @@ class SceneLabeller:
         pieces = []
         for el in self.elements:
             pts = to_frame(el.points, pose)
+            # no vertex in range can still mean an edge crosses it (crossing outlines have 4 m sides):
+            # only elements entirely far away are skipped before densifying
             if not in_range(pts).any() and not (np.abs(pts).max(0) < 80).all():
                 continue
             pts = _densify(pts)

@@ -6,17 +6,13 @@ import torch
 from model.config import TINY
 from model.criterion import Criterion, rasterize
 from model.data import WorldDataset, collate
-from model.world.__main__ import main
 
 BIG = 30.0  # logit magnitude of a confident prediction
 
 
 @pytest.fixture(scope="module")
-def batch(tmp_path_factory):
-    out = tmp_path_factory.mktemp("world")
-    assert main(["generate", "--split", "val", "--out", str(out), "--num", "20", "--image-size", "32x48",
-                 "--workers", "1", "--seed", "5"]) == 0  # fmt: skip
-    ds = WorldDataset(str(out), "val", with_prev=False)
+def batch(make_world):
+    ds = WorldDataset(str(make_world("val", 20, seed=5)), "val", with_prev=False)
     return collate([ds[i] for i in range(0, 20, 3)])
 
 

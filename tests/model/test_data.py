@@ -6,16 +6,12 @@ import torch
 from torch.utils.data import DataLoader
 
 from model.data import INPUT_KEYS, TARGET_KEYS, WorldDataset, collate
-from model.world.__main__ import main
 from model.world.scenes import FRAMES
 
 
 @pytest.fixture(scope="module")
-def world(tmp_path_factory):
-    out = tmp_path_factory.mktemp("world")
-    assert main(["generate", "--split", "val", "--out", str(out), "--num", "12", "--image-size", "32x48",
-                 "--workers", "1"]) == 0  # fmt: skip
-    return out
+def world(make_world):
+    return make_world("val", 12)
 
 
 def test_sample_layout_and_previous_frame(world):

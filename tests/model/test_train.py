@@ -6,15 +6,11 @@ import pytest
 import torch
 
 from model.train import load_model, main
-from model.world.__main__ import main as world
 
 
 @pytest.fixture(scope="module")
-def data(tmp_path_factory):
-    out = tmp_path_factory.mktemp("world")
-    assert world(["generate", "--split", "train", "--out", str(out), "--num", "16", "--image-size", "32x48",
-                  "--workers", "1"]) == 0  # fmt: skip
-    return out
+def data(make_world):
+    return make_world("train", 16)
 
 
 def _args(data, out, *extra):
