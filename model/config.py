@@ -66,13 +66,12 @@ TINY = PlannerConfig()
 BASE = PlannerConfig(
     name="base",
     channels=(32, 64, 128, 256),
-    dim=192,
-    bev_size=(40, 20),
-    bev_layers=1,
+    dim=160,
+    bev_size=(30, 15),  # 2 m cells; 40 x 20 cost 6x Tiny in ONNX Runtime, over the 4x budget
     agent_queries=48,
     map_queries=32,
     decoder_layers=3,
     planner_layers=3,
-    heads=6,
+    heads=4,
 )
 CONFIGS: dict[str, PlannerConfig] = {"tiny": TINY, "base": BASE}

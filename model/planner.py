@@ -167,6 +167,15 @@ class Planner(nn.Module):
         self.plan_layers = nn.ModuleList(DecoderLayer(d, cfg.heads) for _ in range(cfg.planner_layers))
         self.plan_head = mlp(d, cfg.modes * cfg.waypoints * 2, 2 * d)
 
+    def lift_bev(self, images: Tensor, ego2img: Tensor) -> Tensor:
+        """This frame's own BEV, before temporal fusion: images uint8 [B, 6, 3, H, W], ego2img
+        [B, 6, 4, 4] -> [B, C, nx, ny]. It is the state the next frame fuses (``prev_bev``), so a
+        stream and training see the same thing: one frame back, never a recursion."""
+        b = images.shape[0]
+        h, w = images.shape[-2:]
+        feats = self.backbone(images.reshape(b * NUM_CAMS, 3, h, w))  # [B*6, C, h/8, w/8]
+        return self.lift(feats, ego2img, (h, w))
+
     def forward(
         self,
         images: Tensor,
@@ -180,20 +189,19 @@ class Planner(nn.Module):
 
         images uint8 [B, 6, 3, H, W]; ego2img float [B, 6, 4, 4]; command int64 [B] (0 right,
         1 left, 2 straight); ego_status float [B, 3] (speed, accel, yaw rate; only if the config
-        uses it); prev_bev float [B, C, nx, ny] with has_prev float [B] (1 = use it).
+        uses it); prev_bev float [B, C, nx, ny] (the previous frame's ``bev_state``) with has_prev
+        float [B] (1 = use it).
 
         Returns: trajectory [B, 6, 2] (the commanded mode), trajectories [B, 3, 6, 2], p_vis [B, C]
         (penultimate planning features), the BEAM tokens bev_tokens [B, nx*ny, C], ego_tokens
-        [B, 1, C], agent_tokens [B, Qa, C], map_tokens [B, Qm, C]; bev [B, C, nx, ny] (the next
-        prev_bev); agent_logits [B, Qa, 6], agent_boxes [B, Qa, 8], agent_vel [B, Qa, 2],
+        [B, 1, C], agent_tokens [B, Qa, C], map_tokens [B, Qm, C]; bev [B, C, nx, ny] (encoded);
+        bev_state [B, C, nx, ny] (the next frame's prev_bev); agent_logits [B, Qa, 6], agent_boxes [B, Qa, 8], agent_vel [B, Qa, 2],
         agent_future [B, Qa, 6, 2] (absolute, ego frame); map_logits [B, Qm, 3], map_points
         [B, Qm, P, 2]; bev_agent_logits [B, 6, nx, ny], bev_map_logits [B, 3, nx, ny].
         """
         cfg = self.cfg
         b = images.shape[0]
-        h, w = images.shape[-2:]
-        feats = self.backbone(images.reshape(b * NUM_CAMS, 3, h, w))  # [B*6, C, h/8, w/8]
-        bev = self.lift(feats, ego2img, (h, w))  # [B, C, nx, ny]
+        bev = bev_state = self.lift_bev(images, ego2img)  # [B, C, nx, ny]
         if self.temporal is not None:
             if prev_bev is None:
                 prev_bev, has_prev = torch.zeros_like(bev), torch.zeros(b, device=bev.device)
@@ -232,6 +240,7 @@ class Planner(nn.Module):
             "trajectories": trajectories,
             "p_vis": p_vis,
             "bev": bev,
+            "bev_state": bev_state,
             "bev_tokens": bev_tokens,
             "ego_tokens": ego,
             "agent_tokens": agent_tokens,

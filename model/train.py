@@ -59,15 +59,15 @@ def load_model(path: str | Path, map_location: str = "cpu") -> tuple[Planner, di
 
 
 def train_step(model, crit, batch: dict, cfg: PlannerConfig, gen: torch.Generator) -> dict[str, torch.Tensor]:
-    """Losses for one batch. The previous frame's BEV comes from running the encoder on the
-    previous keyframe (no gradient), and is withheld at random so a stream's first frame plans too."""
+    """Losses for one batch. The previous frame's BEV is lifted from the previous keyframe (no
+    gradient), and withheld at random so a stream's first frame plans too."""
     b = batch["images"].shape[0]
     prev_bev, has_prev = None, None
     if cfg.temporal:
         keep = (torch.rand(b, generator=gen) >= cfg.prev_bev_drop).float() * batch["has_prev"]
+        core = model.module if isinstance(model, torch.nn.parallel.DistributedDataParallel) else model
         with torch.no_grad():
-            prev_bev = model(batch["prev_images"], batch["ego2img"], batch["command"],
-                             batch["ego_status"], None, None)["bev"]  # fmt: skip
+            prev_bev = core.lift_bev(batch["prev_images"], batch["ego2img"])
         has_prev = keep
     out = model(batch["images"], batch["ego2img"], batch["command"], batch["ego_status"], prev_bev, has_prev)
     return crit(out, batch)

@@ -23,11 +23,12 @@ def test_forward_shapes(cfg):
     images, ego2img, command = _inputs(cfg)
     with torch.no_grad():
         out = model(images, ego2img, command)
-        again = model(images, ego2img, command, prev_bev=out["bev"], has_prev=torch.ones(2))
+        again = model(images, ego2img, command, prev_bev=out["bev_state"], has_prev=torch.ones(2))
     nx, ny = cfg.bev_size
     d = cfg.dim
     expect = {
         "trajectory": (2, 6, 2), "trajectories": (2, 3, 6, 2), "p_vis": (2, d), "bev": (2, d, nx, ny),
+        "bev_state": (2, d, nx, ny),
         "bev_tokens": (2, nx * ny, d), "ego_tokens": (2, 1, d), "agent_tokens": (2, cfg.agent_queries, d),
         "map_tokens": (2, cfg.map_queries, d), "agent_logits": (2, cfg.agent_queries, 6),
         "agent_boxes": (2, cfg.agent_queries, 8), "agent_future": (2, cfg.agent_queries, 6, 2),
@@ -41,6 +42,7 @@ def test_forward_shapes(cfg):
     torch.testing.assert_close(out["trajectory"][0], out["trajectories"][0, 0])
     torch.testing.assert_close(out["trajectory"][1], out["trajectories"][1, 2])
     assert not torch.allclose(out["bev"], again["bev"])
+    torch.testing.assert_close(out["bev_state"], again["bev_state"])  # a frame's own BEV: no recursion
 
 
 def test_config_round_trip_and_sizes():
