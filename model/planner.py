@@ -195,9 +195,10 @@ class Planner(nn.Module):
         Returns: trajectory [B, 6, 2] (the commanded mode), trajectories [B, 3, 6, 2], p_vis [B, C]
         (penultimate planning features), the BEAM tokens bev_tokens [B, nx*ny, C], ego_tokens
         [B, 1, C], agent_tokens [B, Qa, C], map_tokens [B, Qm, C]; bev [B, C, nx, ny] (encoded);
-        bev_state [B, C, nx, ny] (the next frame's prev_bev); agent_logits [B, Qa, 6], agent_boxes [B, Qa, 8], agent_vel [B, Qa, 2],
-        agent_future [B, Qa, 6, 2] (absolute, ego frame); map_logits [B, Qm, 3], map_points
-        [B, Qm, P, 2]; bev_agent_logits [B, 6, nx, ny], bev_map_logits [B, 3, nx, ny].
+        bev_state [B, C, nx, ny] (the next frame's prev_bev); agent_logits [B, Qa, 6],
+        agent_boxes [B, Qa, 8], agent_vel [B, Qa, 2], agent_future [B, Qa, 6, 2] (absolute, ego
+        frame); map_logits [B, Qm, 3], map_points [B, Qm, P, 2]; bev_agent_logits [B, 6, nx, ny],
+        bev_map_logits [B, 3, nx, ny].
         """
         cfg = self.cfg
         b = images.shape[0]
