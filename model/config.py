@@ -20,6 +20,7 @@ class LossWeights:
     plan_direction: float = 0.2
     agent_cls: float = 1.0
     agent_box: float = 0.5
+    agent_vel: float = 0.2
     agent_motion: float = 0.3
     map_cls: float = 1.0
     map_points: float = 0.5

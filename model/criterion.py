@@ -106,7 +106,8 @@ class Criterion(nn.Module):
             targets.append({"labels": batch["agent_cls"][i][m], "centers": batch["agent_boxes"][i][m][:, :2]})
         matches = self.agent_matcher(out["agent_logits"], out["agent_boxes"][..., :2], targets)
         cls_target = torch.zeros_like(out["agent_logits"])
-        box_l1, motion_l1, n = out["agent_logits"].new_zeros(()), out["agent_logits"].new_zeros(()), 0
+        box_l1 = vel_l1 = motion_l1 = out["agent_logits"].new_zeros(())
+        n = 0
         for i, (qi, ti) in enumerate(matches):
             m = batch["agent_mask"][i]
             cls_target[i, qi, targets[i]["labels"][ti]] = 1.0
@@ -117,6 +118,7 @@ class Criterion(nn.Module):
                 -1,
             )
             box_l1 = box_l1 + (out["agent_boxes"][i, qi] - target).abs().sum()
+            vel_l1 = vel_l1 + (out["agent_vel"][i, qi] - batch["agent_vel"][i][m][ti]).abs().sum()
             fmask = batch["agent_future_mask"][i][m][ti].float()[..., None]  # [k, 6, 1]
             motion_l1 = (
                 motion_l1
@@ -127,6 +129,7 @@ class Criterion(nn.Module):
         return {
             "agent_cls": sigmoid_focal(out["agent_logits"], cls_target) * out["agent_logits"].shape[1],
             "agent_box": box_l1 / (8 * n),
+            "agent_vel": vel_l1 / (2 * n),
             "agent_motion": motion_l1 / (12 * n),
         }
 

@@ -15,7 +15,7 @@ from torch.utils.data import Dataset
 
 from model.world.reader import WorldReader
 
-INPUT_KEYS = ("images", "ego2img", "command", "ego_status")
+INPUT_KEYS = ("images", "ego2img", "command", "ego_status", "ego_history")
 TARGET_KEYS = (
     "ego_future", "ego_future_mask", "agent_boxes", "agent_cls", "agent_vel", "agent_future",
     "agent_future_mask", "agent_mask", "map_points", "map_cls", "map_mask",
@@ -26,21 +26,24 @@ class WorldDataset(Dataset):
     """One keyframe a sample; ``with_prev`` adds the previous keyframe's images (zeros and
     has_prev = 0 for the first frame of a scene)."""
 
-    def __init__(self, root: str, split: str, with_prev: bool = True):
+    def __init__(self, root: str, split: str, with_prev: bool = True, with_images: bool = True):
         self.reader = WorldReader(root, split)
-        self.with_prev = with_prev
+        self.with_prev = with_prev and with_images
+        self.with_images = with_images  # AD-MLP never looks: skip reading 6 views a sample
 
     def __len__(self) -> int:
         return len(self.reader)
 
     def _arrays(self, i: int) -> dict[str, np.ndarray]:
-        s = self.reader[i]
-        s["images"] = np.ascontiguousarray(s["images"].transpose(0, 3, 1, 2))  # [6, 3, H, W]
+        s = self.reader[i] if self.with_images else self.reader.labels(i)
+        if self.with_images:
+            s["images"] = np.ascontiguousarray(s["images"].transpose(0, 3, 1, 2))  # [6, 3, H, W]
         return s
 
     def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
         s = self._arrays(i)
-        out = {k: torch.as_tensor(np.asarray(s[k])) for k in INPUT_KEYS + TARGET_KEYS}
+        keys = INPUT_KEYS if self.with_images else INPUT_KEYS[1:]
+        out = {k: torch.as_tensor(np.asarray(s[k])) for k in keys + TARGET_KEYS}
         out["index"] = torch.tensor(i)
         if self.with_prev:
             j = int(s["prev_index"])

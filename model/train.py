@@ -20,10 +20,13 @@ import torch
 import torch.distributed as dist
 from torch.utils.data import DataLoader, DistributedSampler
 
+from model.admlp import ADMLPConfig
+from model.checkpoint import Config, build, config_from, load_model, save_checkpoint
 from model.config import CONFIGS, PlannerConfig
-from model.criterion import Criterion
 from model.data import WorldDataset, collate
-from model.planner import Planner
+
+MODELS: dict[str, Config] = {**CONFIGS, "ad_mlp": ADMLPConfig()}
+__all__ = ["load_model", "main"]
 
 CHECKPOINT = "checkpoint.pt"
 
@@ -40,27 +43,11 @@ def build_optimizer(model: torch.nn.Module, lr: float, total_steps: int, warmup:
     return opt, torch.optim.lr_scheduler.LambdaLR(opt, schedule)
 
 
-def save_checkpoint(path: Path, cfg: PlannerConfig, model, opt, sched, step: int, args: dict) -> None:
-    state = {
-        "config": cfg.to_dict(), "model": model.state_dict(), "optimizer": opt.state_dict(),
-        "scheduler": sched.state_dict(), "step": step, "args": args, "rng": torch.get_rng_state(),
-    }  # fmt: skip
-    tmp = path.with_suffix(".tmp")
-    torch.save(state, tmp)
-    os.replace(tmp, path)  # a crash mid-write never leaves a broken checkpoint
-
-
-def load_model(path: str | Path, map_location: str = "cpu") -> tuple[Planner, dict]:
-    """Rebuild a planner from a checkpoint alone (its config travels with it)."""
-    state = torch.load(path, map_location=map_location, weights_only=False)
-    model = Planner(PlannerConfig.from_dict(state["config"]))
-    model.load_state_dict(state["model"])
-    return model, state
-
-
-def train_step(model, crit, batch: dict, cfg: PlannerConfig, gen: torch.Generator) -> dict[str, torch.Tensor]:
+def train_step(model, crit, batch: dict, cfg: Config, gen: torch.Generator) -> dict[str, torch.Tensor]:
     """Losses for one batch. The previous frame's BEV is lifted from the previous keyframe (no
     gradient), and withheld at random so a stream's first frame plans too."""
+    if isinstance(cfg, ADMLPConfig):
+        return crit(model(batch["ego_history"], batch["ego_status"], batch["command"]), batch)
     b = batch["images"].shape[0]
     prev_bev, has_prev = None, None
     if cfg.temporal:
@@ -73,9 +60,18 @@ def train_step(model, crit, batch: dict, cfg: PlannerConfig, gen: torch.Generato
     return crit(out, batch)
 
 
+def stop_requested(local: bool, distributed: bool) -> bool:
+    """Every rank stops at the same step, when rank 0's clock says so (or ranks would hang)."""
+    if not distributed:
+        return local
+    flag = torch.tensor([float(local)])
+    dist.broadcast(flag, src=0)
+    return bool(flag.item())
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m model.train", description=__doc__.split("\n")[0])
-    p.add_argument("--config", choices=sorted(CONFIGS), required=True)
+    p.add_argument("--config", choices=sorted(MODELS), required=True, help="planner size, or AD-MLP")
     p.add_argument("--data", required=True, help="dataset folder written by `python -m model.world generate`")
     p.add_argument("--out", required=True, help="run folder: checkpoint.pt and metrics.jsonl")
     p.add_argument("--steps", type=int, default=20_000)
@@ -101,22 +97,25 @@ def main(argv: list[str] | None = None) -> int:
     if ckpt.exists() and not args.resume:
         print(f"{ckpt} exists: pass --resume to continue it, or choose another --out", file=sys.stderr)
         return 2
+    cfg = MODELS[args.config]
+    if args.ego_status and isinstance(cfg, ADMLPConfig):
+        print("--ego-status is for the planners: AD-MLP always sees the ego status", file=sys.stderr)
+        return 2
     try:
-        data = WorldDataset(args.data, "train")
+        data = WorldDataset(args.data, "train", with_images=not isinstance(cfg, ADMLPConfig))
     except FileNotFoundError as err:
         print(err, file=sys.stderr)
         return 2
 
     torch.manual_seed(args.seed + rank)
-    cfg = CONFIGS[args.config]
     if args.ego_status:
         cfg = PlannerConfig.from_dict({**cfg.to_dict(), "use_ego_status": True, "name": cfg.name + "+"})
     step = 0
     if args.resume and ckpt.exists():
         state = torch.load(ckpt, map_location="cpu", weights_only=False)
-        cfg = PlannerConfig.from_dict(state["config"])
-    model = Planner(cfg).to(args.device)
-    crit = Criterion(cfg)
+        cfg = config_from(state)
+    model, crit = build(cfg)
+    model = model.to(args.device)
     opt, sched = build_optimizer(model, args.lr, args.steps)
     if args.resume and ckpt.exists():
         model.load_state_dict(state["model"])
@@ -180,12 +179,12 @@ def main(argv: list[str] | None = None) -> int:
                     row = {"step": step, "loss": loss.item(), "lr": sched.get_last_lr()[0]}
                     log.write(json.dumps(row | {k: v.item() for k, v in losses.items()}) + "\n")
                     log.flush()
-                timed_out = args.minutes is not None and time.time() - start > 60 * args.minutes
-                if timed_out:
-                    stop_at = step
-                if time.time() - last_save > 60 * args.checkpoint_minutes or step == stop_at:
-                    save_checkpoint(ckpt, cfg, model, opt, sched, step, vars(args))
-                    last_save = time.time()
+            late = args.minutes is not None and time.time() - start > 60 * args.minutes
+            if args.minutes is not None and stop_requested(late, distributed):
+                stop_at = step
+            if rank == 0 and (time.time() - last_save > 60 * args.checkpoint_minutes or step == stop_at):
+                save_checkpoint(ckpt, cfg, model, opt, sched, step, vars(args))
+                last_save = time.time()
             if step >= stop_at or step % per_epoch == 0:
                 break
     if bar is not None:

@@ -59,9 +59,15 @@ class WorldReader:
 
     def __getitem__(self, i: int) -> dict:
         """Sample i: the arrays of DESIGN §3 plus its metadata (scenario, tags, QA, neighbours)."""
+        sample = self.labels(i)
+        shard, j = self._locate(int(i))
+        sample["images"] = np.asarray(self._images[shard][j])
+        return sample
+
+    def labels(self, i: int) -> dict:
+        """Sample i without its images (cheap: the label arrays are in memory)."""
         shard, j = self._locate(int(i))
         sample = {k: v[j] for k, v in self._labels[shard].items()}
-        sample["images"] = np.asarray(self._images[shard][j])
         sample.update(self.meta[i])
         sample["prev_index"], sample["next_index"] = int(self.prev_index[i]), int(self.next_index[i])
         return sample

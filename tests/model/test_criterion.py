@@ -24,6 +24,7 @@ def perfect(batch, cfg=TINY) -> dict[str, torch.Tensor]:
         "trajectory": batch["ego_future"].clone(),
         "agent_logits": torch.full((b, qa, 6), -BIG),
         "agent_boxes": torch.zeros(b, qa, 8),
+        "agent_vel": torch.zeros(b, qa, 2),
         "agent_future": torch.zeros(b, qa, 6, 2),
         "map_logits": torch.full((b, qm, 3), -BIG),
         "map_points": torch.full((b, qm, cfg.map_points, 2), 100.0),
@@ -39,6 +40,7 @@ def perfect(batch, cfg=TINY) -> dict[str, torch.Tensor]:
             [box[:, :3], box[:, 3:6].log(), torch.stack([box[:, 6].sin(), box[:, 6].cos()], -1)], -1
         )
         out["agent_future"][i, :k] = batch["agent_future"][i][m]
+        out["agent_vel"][i, :k] = batch["agent_vel"][i][m]
         mm = batch["map_mask"][i]
         km = min(int(mm.sum()), qm)
         out["map_logits"][i, torch.arange(km), batch["map_cls"][i][mm][:km]] = BIG
@@ -77,9 +79,10 @@ def test_losses_grow_with_the_error(batch):
         out["agent_boxes"] = base["agent_boxes"].clone()
         out["agent_boxes"][..., 2:] += shift  # z, sizes, yaw: centres (the matching) untouched
         out["agent_future"] = base["agent_future"] + shift
+        out["agent_vel"] = base["agent_vel"] + shift
         out["map_points"] = base["map_points"] + shift * 0.2
         losses = crit(out, batch)
-        for name in ("plan_l1", "agent_box", "agent_motion", "map_points"):
+        for name in ("plan_l1", "agent_box", "agent_vel", "agent_motion", "map_points"):
             assert float(losses[name]) > prev.get(name, 0.0), name
             prev[name] = float(losses[name])
     assert prev["plan_l1"] == pytest.approx(2.0, rel=1e-5)
@@ -110,6 +113,9 @@ def test_backward_through_the_planner(batch):
     losses = crit(out, batch)
     assert all(torch.isfinite(v) for v in losses.values())
     crit.total(losses).backward()
+    # every parameter is trained (DDP refuses a model with unused ones)
+    unused = [name for name, p in model.named_parameters() if p.grad is None]
+    assert not unused, unused
     grads = [p.grad for p in model.backbone.parameters()]
-    assert all(g is not None and torch.isfinite(g).all() for g in grads)
+    assert all(torch.isfinite(g).all() for g in grads)
     assert any(g.abs().sum() > 0 for g in grads)

@@ -1,10 +1,14 @@
 """Training: it learns (overfits a handful of samples), and a resumed run continues exactly."""
 
 import json
+import os
+import subprocess
+import sys
 
 import pytest
 import torch
 
+from model.admlp import ADMLP
 from model.train import load_model, main
 
 
@@ -47,3 +51,28 @@ def test_refuses_to_overwrite_and_missing_data(data, tmp_path, capsys):
     assert main(_args(data, tmp_path, "--steps", "1")) == 2
     assert "--resume" in capsys.readouterr().err
     assert main(_args(tmp_path / "nowhere", tmp_path / "x", "--steps", "1")) == 2
+
+
+def test_ad_mlp_trains_by_the_same_command(data, tmp_path):
+    args = ["--config", "ad_mlp", "--data", str(data), "--out", str(tmp_path), "--batch-size", "4",
+            "--workers", "0", "--steps", "150", "--lr", "2e-3"]  # fmt: skip
+    assert main(args) == 0
+    rows = [json.loads(line) for line in (tmp_path / "metrics.jsonl").read_text().splitlines()]
+    assert set(rows[0]) == {"step", "loss", "lr", "plan_l1"}  # no perception losses: it has no eyes
+    assert rows[-1]["plan_l1"] < 0.5 * rows[0]["plan_l1"]
+    model, _ = load_model(tmp_path / "checkpoint.pt")
+    assert isinstance(model, ADMLP) and not model.training
+    assert main([*args[:6], "--out", str(tmp_path / "y"), "--ego-status"]) == 2
+
+
+def test_ddp_two_processes(data, tmp_path):
+    """torchrun with 2 gloo processes: both ranks step together and stop together, even when
+    only rank 0's clock decides (--minutes 0 stops after the first step)."""
+    for out, extra in (("steps", ["--steps", "4"]), ("clock", ["--steps", "50", "--minutes", "0"])):
+        cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
+               "-m", "model.train", *_args(data, tmp_path / out, *extra)]  # fmt: skip
+        env = {**os.environ, "OMP_NUM_THREADS": "1"}
+        run = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env)
+        assert run.returncode == 0, run.stderr[-3000:]
+    assert load_model(tmp_path / "steps" / "checkpoint.pt")[1]["step"] == 4
+    assert load_model(tmp_path / "clock" / "checkpoint.pt")[1]["step"] == 1

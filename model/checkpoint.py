@@ -1,0 +1,52 @@
+"""Checkpoints: what a model is (its typed config), its weights and, for training, the optimiser
+state. A checkpoint rebuilds its model alone, so evaluation, export and serving need no flags."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import torch
+from torch import nn
+
+from model.admlp import ADMLP, ADMLPConfig, ADMLPCriterion
+from model.config import PlannerConfig
+from model.criterion import Criterion
+from model.planner import Planner
+
+Config = PlannerConfig | ADMLPConfig
+
+
+def build(cfg: Config) -> tuple[nn.Module, nn.Module]:
+    """The network and its criterion for a config."""
+    if isinstance(cfg, ADMLPConfig):
+        return ADMLP(cfg), ADMLPCriterion(cfg)
+    return Planner(cfg), Criterion(cfg)
+
+
+def config_from(state: dict) -> Config:
+    cls = ADMLPConfig if state.get("arch") == "ad_mlp" else PlannerConfig
+    return cls.from_dict(state["config"])
+
+
+def save_checkpoint(path: Path, cfg: Config, model, opt=None, sched=None, step: int = 0, args=None) -> None:
+    """Write atomically; without ``opt`` it is a slim, inference-only checkpoint."""
+    state = {
+        "arch": "ad_mlp" if isinstance(cfg, ADMLPConfig) else "planner",
+        "config": cfg.to_dict(), "model": model.state_dict(), "step": step, "args": args or {},
+    }  # fmt: skip
+    if opt is not None:
+        state |= {"optimizer": opt.state_dict(), "scheduler": sched.state_dict()}
+        state["rng"] = torch.get_rng_state()
+    path = Path(path)
+    tmp = path.with_suffix(".tmp")
+    torch.save(state, tmp)
+    os.replace(tmp, path)  # a crash mid-write never leaves a broken checkpoint
+
+
+def load_model(path: str | Path, map_location: str = "cpu") -> tuple[nn.Module, dict]:
+    """Rebuild a planner (or AD-MLP) from a checkpoint alone, in eval mode."""
+    state = torch.load(path, map_location=map_location, weights_only=False)
+    model, _ = build(config_from(state))
+    model.load_state_dict(state["model"])
+    return model.eval(), state
