@@ -22,12 +22,12 @@ from model.world.classes import (
 # nuScenes' arrangement; values index the rig order of camera.CAMERAS.
 _GRID = (("CAM_FRONT_LEFT", 2), ("CAM_FRONT", 0), ("CAM_FRONT_RIGHT", 1),
          ("CAM_BACK_LEFT", 4), ("CAM_BACK", 3), ("CAM_BACK_RIGHT", 5))  # fmt: skip
-_MAP_COLORS = ("tab:orange", "tab:blue", "tab:red")  # divider, ped_crossing, boundary
-_AGENT_COLORS = ("darkgreen", "tab:brown", "tab:purple", "limegreen", "tab:cyan", "dimgray")
+MAP_COLORS = ("tab:orange", "tab:blue", "tab:red")  # divider, ped_crossing, boundary
+AGENT_COLORS = ("darkgreen", "tab:brown", "tab:purple", "limegreen", "tab:cyan", "dimgray")
 RANGE_X, RANGE_Y = 30.0, 15.0  # m, half extents of the bird's-eye view
 
 
-def _rect(x: float, y: float, length: float, width: float, yaw: float, rear: float | None = None):
+def rect(x: float, y: float, length: float, width: float, yaw: float, rear: float | None = None):
     """Corners [5, 2] (closed) of an oriented rectangle; ``rear`` puts the origin that far
     ahead of the back edge instead of at the centre."""
     x0 = -length / 2 if rear is None else -rear
@@ -45,13 +45,13 @@ def _bev(ax, sample: dict) -> None:
 
     pts, cls = sample["map_points"], sample["map_cls"]
     for k in np.flatnonzero(sample["map_mask"]):
-        plot(pts[k], color=_MAP_COLORS[int(cls[k])], lw=1.2)
+        plot(pts[k], color=MAP_COLORS[int(cls[k])], lw=1.2)
     boxes, acls, vel = sample["agent_boxes"], sample["agent_cls"], sample["agent_vel"]
     fut, fmask = sample["agent_future"], sample["agent_future_mask"]
     for k in np.flatnonzero(sample["agent_mask"]):
         x, y, _, length, width, _, yaw = (float(v) for v in boxes[k])
-        color = _AGENT_COLORS[int(acls[k]) % len(_AGENT_COLORS)]
-        plot(_rect(x, y, length, width, yaw), color=color, lw=1.2)
+        color = AGENT_COLORS[int(acls[k]) % len(AGENT_COLORS)]
+        plot(rect(x, y, length, width, yaw), color=color, lw=1.2)
         plot([[x, y], [x + length / 2 * np.cos(yaw), y + length / 2 * np.sin(yaw)]], color=color, lw=0.8)
         vx, vy = (float(v) for v in vel[k])
         if np.hypot(vx, vy) > 0.2:
@@ -60,7 +60,7 @@ def _bev(ax, sample: dict) -> None:
             )
         if fmask[k].any():
             plot(np.concatenate([[[x, y]], fut[k][fmask[k]]]), ":", color=color, lw=1.0)
-    plot(_rect(0.0, 0.0, EGO_LENGTH, EGO_WIDTH, 0.0, rear=EGO_REAR_OVERHANG), color="black", lw=1.5)
+    plot(rect(0.0, 0.0, EGO_LENGTH, EGO_WIDTH, 0.0, rear=EGO_REAR_OVERHANG), color="black", lw=1.5)
     hist = np.concatenate([sample["ego_history"], np.zeros((1, 2))])
     plot(hist, "-o", color="grey", ms=2.5, lw=1.2)
     future = sample["ego_future"][np.asarray(sample["ego_future_mask"], bool)]
@@ -73,9 +73,9 @@ def _bev(ax, sample: dict) -> None:
     ax.set_xlabel("y (m, left ←)")
     ax.set_ylabel("x (m, forward ↑)")
     ax.grid(alpha=0.25)
-    handles = [ax.plot([], [], color=c, label=n)[0] for c, n in zip(_MAP_COLORS, MAP_CLASSES, strict=True)]
+    handles = [ax.plot([], [], color=c, label=n)[0] for c, n in zip(MAP_COLORS, MAP_CLASSES, strict=True)]
     handles += [
-        ax.plot([], [], color=c, label=n)[0] for c, n in zip(_AGENT_COLORS, AGENT_CLASSES, strict=True)
+        ax.plot([], [], color=c, label=n)[0] for c, n in zip(AGENT_COLORS, AGENT_CLASSES, strict=True)
     ]
     ax.legend(handles=handles, fontsize=6, loc="lower left", ncol=2, framealpha=0.7)
     ax.set_title("BEV (ego frame)", fontsize=9)

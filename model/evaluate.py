@@ -1,0 +1,192 @@
+"""Open-loop evaluation, as the paper's Tables 1-3: ``python -m model.evaluate --checkpoint PATH
+--data DIR [--split val] [--json out.json] [--markdown out.md] [--blank-cameras]``.
+
+Both protocols of DESIGN §5 on the whole split and on its tagged subsets (``turning``, the
+targeted split, and the long-tail ones), each beside constant velocity and, given ``--ad-mlp``,
+the ego-status MLP. A planner is run as it is served: each scene streamed frame by frame, every
+frame fusing the previous frame's BEV (none for the first). ``--blank-cameras`` feeds black
+images: the gap it opens shows how much the planner plans from what it sees.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from model.admlp import ADMLP
+from model.checkpoint import load_model
+from model.metrics import PROTOCOLS, agent_boxes_future, constant_velocity, metric_table, planning_metrics
+from model.planner import Planner
+from model.world.classes import TAGS
+from model.world.reader import WorldReader
+
+LABEL_KEYS = ("ego_history", "ego_status", "command", "ego2img", "ego_future", "ego_future_mask",
+              "agent_boxes", "agent_future", "agent_future_mask", "agent_mask")  # fmt: skip
+CV = "constant velocity"
+
+
+def load_labels(reader: WorldReader) -> dict[str, np.ndarray]:
+    """Every sample's label arrays, stacked: {key: [N, ...]}."""
+    rows = [reader.labels(i) for i in range(len(reader))]
+    return {k: np.stack([r[k] for r in rows]) for k in LABEL_KEYS}
+
+
+def scene_chains(reader: WorldReader) -> list[list[int]]:
+    """The split's samples as streams: each list is one scene's keyframes in time order."""
+    chains = []
+    for start in np.flatnonzero(reader.prev_index < 0):
+        chain = [int(start)]
+        while reader.next_index[chain[-1]] >= 0:
+            chain.append(int(reader.next_index[chain[-1]]))
+        chains.append(chain)
+    return chains
+
+
+@torch.no_grad()
+def predict_planner(
+    model: Planner, reader: WorldReader, labels: dict, batch_size: int = 16, blank: bool = False
+) -> np.ndarray:
+    """Stream every scene through the planner, ``batch_size`` scenes at a time -> [N, 6, 2]."""
+    model.eval()
+    pred = np.zeros((len(reader), 6, 2), np.float32)
+    chains = scene_chains(reader)
+    zeros = torch.zeros(model.cfg.dim, *model.cfg.bev_size)  # stands in where there is no previous frame
+    bar = tqdm(total=len(reader), unit="frame", desc=f"{model.cfg.name} planner", smoothing=0.1)
+    for c0 in range(0, len(chains), batch_size):
+        group = chains[c0 : c0 + batch_size]
+        state: dict[int, torch.Tensor] = {}  # chain -> its previous frame's bev_state [C, nx, ny]
+        for t in range(max(len(c) for c in group)):
+            live = [g for g, c in enumerate(group) if t < len(c)]
+            idx = [group[g][t] for g in live]
+            images = np.stack([reader[i]["images"] for i in idx]).transpose(0, 1, 4, 2, 3)  # [B, 6, 3, H, W]
+            if blank:
+                images = np.zeros_like(images)
+            has_prev = torch.tensor([float(g in state) for g in live])
+            prev = torch.stack([state.get(g, zeros) for g in live])  # [B, C, nx, ny]
+            out = model(
+                torch.from_numpy(np.ascontiguousarray(images)),
+                torch.from_numpy(labels["ego2img"][idx]),
+                torch.from_numpy(labels["command"][idx]),
+                torch.from_numpy(labels["ego_status"][idx]),
+                prev,
+                has_prev,
+            )
+            pred[idx] = out["trajectory"].numpy()
+            for k, g in enumerate(live):
+                state[g] = out["bev_state"][k]
+            bar.update(len(idx))
+    bar.close()
+    return pred
+
+
+@torch.no_grad()
+def predict_ad_mlp(model: ADMLP, labels: dict) -> np.ndarray:
+    out = model(
+        torch.from_numpy(labels["ego_history"]),
+        torch.from_numpy(labels["ego_status"]),
+        torch.from_numpy(labels["command"]),
+    )
+    return out["trajectory"].numpy()
+
+
+def subsets(reader: WorldReader, split: str) -> dict[str, np.ndarray]:
+    """The whole split, then each tagged split that has samples (``turning`` is the targeted one)."""
+    out = {split: np.arange(len(reader))}
+    for tag in TAGS:
+        idx = reader.indices(tag=tag)
+        if len(idx):
+            out[tag] = idx
+    return out
+
+
+def evaluate(predictions: dict[str, np.ndarray], labels: dict, groups: dict[str, np.ndarray]) -> dict:
+    """{subset: {"samples": n, protocol: {method: planning_metrics}}} for every prediction set."""
+    boxes = agent_boxes_future(labels["agent_boxes"], labels["agent_future"])
+    fmask = labels["agent_future_mask"] & labels["agent_mask"][..., None]
+    results = {}
+    for name, idx in groups.items():
+        row: dict = {"samples": len(idx)}
+        for protocol in PROTOCOLS:
+            row[protocol] = {
+                method: planning_metrics(
+                    pred[idx],
+                    labels["ego_future"][idx],
+                    labels["ego_future_mask"][idx],
+                    boxes[idx],
+                    fmask[idx],
+                    protocol,
+                )  # fmt: skip
+                for method, pred in predictions.items()
+            }
+        results[name] = row
+    return results
+
+
+def markdown(results: dict, title: str) -> str:
+    parts = [f"# {title}\n"]
+    for name, row in results.items():
+        for protocol in PROTOCOLS:
+            parts.append(f"\n## {name} ({row['samples']} samples), {protocol} protocol\n\n")
+            parts.append(metric_table(row[protocol], protocol))
+    return "".join(parts)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m model.evaluate", description=__doc__.split("\n")[0])
+    p.add_argument("--checkpoint", required=True, help="a planner's checkpoint.pt")
+    p.add_argument("--data", required=True, help="dataset folder written by `python -m model.world generate`")
+    p.add_argument("--split", default="val")
+    p.add_argument("--ad-mlp", help="an AD-MLP checkpoint to report beside the planner")
+    p.add_argument("--blank-cameras", action="store_true", help="feed black images to the planner")
+    p.add_argument("--batch-size", type=int, default=16, help="scenes streamed together")
+    p.add_argument("--json", help="write the results here")
+    p.add_argument("--markdown", help="write the tables here (they are printed either way)")
+    args = p.parse_args(argv)
+
+    for path in (args.checkpoint, args.ad_mlp):
+        if path and not Path(path).is_file():
+            print(f"no checkpoint at {path}", file=sys.stderr)
+            return 2
+    try:
+        reader = WorldReader(args.data, args.split)
+    except FileNotFoundError as err:
+        print(err, file=sys.stderr)
+        return 2
+    model, state = load_model(args.checkpoint)
+    if not isinstance(model, Planner):
+        print(f"{args.checkpoint} is not a planner (pass AD-MLP as --ad-mlp)", file=sys.stderr)
+        return 2
+    torch.set_grad_enabled(False)
+    labels = load_labels(reader)
+    name = model.cfg.name + (" (blank cameras)" if args.blank_cameras else "")
+    predictions = {CV: constant_velocity(labels["ego_history"], labels["ego_status"])}
+    if args.ad_mlp:
+        baseline, _ = load_model(args.ad_mlp)
+        if not isinstance(baseline, ADMLP):
+            print(f"{args.ad_mlp} is not an AD-MLP checkpoint", file=sys.stderr)
+            return 2
+        predictions["AD-MLP"] = predict_ad_mlp(baseline, labels)
+    predictions[name] = predict_planner(model, reader, labels, args.batch_size, args.blank_cameras)
+    results = evaluate(predictions, labels, subsets(reader, args.split))
+    report = {
+        "model": model.cfg.name, "checkpoint": str(args.checkpoint), "step": state.get("step"),
+        "split": args.split, "blank_cameras": args.blank_cameras, "image_size": list(reader.image_size),
+        "results": results,
+    }  # fmt: skip
+    text = markdown(results, f"{name}, {args.split} split, step {state.get('step')}")
+    print(text)
+    if args.markdown:
+        Path(args.markdown).write_text(text)
+    if args.json:
+        Path(args.json).write_text(json.dumps(report, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

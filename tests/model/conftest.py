@@ -1,0 +1,27 @@
+"""Checkpoints trained for a few steps on the small world, shared by the evaluation tests."""
+
+import pytest
+
+from model.train import main as train
+
+
+@pytest.fixture(scope="session")
+def small_world(make_world):
+    """A folder holding small train and val splits (val: 3 scenes of 10 keyframes)."""
+    train_dir = make_world("train", 16)
+    val_dir = make_world("val", 30)
+    (train_dir / "val").symlink_to(val_dir / "val", target_is_directory=True)
+    return train_dir
+
+
+@pytest.fixture(scope="session")
+def checkpoints(small_world, tmp_path_factory):
+    """{"tiny": path, "ad_mlp": path}, each trained for a few steps."""
+    out = {}
+    for config, steps in (("tiny", "3"), ("ad_mlp", "20")):
+        run = tmp_path_factory.mktemp(config)
+        args = ["--config", config, "--data", str(small_world), "--out", str(run), "--batch-size", "4",
+                "--workers", "0", "--steps", steps]  # fmt: skip
+        assert train(args) == 0
+        out[config] = run / "checkpoint.pt"
+    return out

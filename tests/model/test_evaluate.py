@@ -1,0 +1,88 @@
+"""Evaluation: scenes are streamed as served, the tables hold every method, bad input is refused."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from model.checkpoint import load_model
+from model.evaluate import CV, load_labels, main, predict_planner, scene_chains
+from model.metrics import constant_velocity
+from model.world.reader import WorldReader
+
+
+def test_scene_chains_cover_each_sample_once_in_time_order(small_world):
+    reader = WorldReader(small_world, "val")
+    chains = scene_chains(reader)
+    flat = [i for c in chains for i in c]
+    assert sorted(flat) == list(range(len(reader)))
+    for chain in chains:
+        frames = [reader.meta[i]["frame"] for i in chain]
+        scenes = {reader.meta[i]["scene"] for i in chain}
+        assert frames == list(range(frames[0], frames[0] + len(chain))) and len(scenes) == 1
+
+
+def test_streaming_fuses_the_previous_frame(small_world, checkpoints):
+    reader = WorldReader(small_world, "val")
+    labels = load_labels(reader)
+    model, _ = load_model(checkpoints["tiny"])
+    streamed = predict_planner(model, reader, labels, batch_size=2)
+    chain = scene_chains(reader)[0]
+    first, second = chain[0], chain[1]
+
+    def run(i, prev=None):
+        s = reader[i]
+        images = torch.from_numpy(np.ascontiguousarray(s["images"].transpose(0, 3, 1, 2)))[None]
+        e2i = torch.from_numpy(s["ego2img"])[None]
+        has = torch.ones(1) if prev is not None else torch.zeros(1)
+        with torch.no_grad():
+            out = model(images, e2i, torch.tensor([int(s["command"])]), None, prev, has)
+            return out["trajectory"][0].numpy(), model.lift_bev(images, e2i)
+
+    t0, state = run(first)
+    t1, _ = run(second, state)
+    np.testing.assert_allclose(streamed[first], t0, atol=1e-4)
+    np.testing.assert_allclose(streamed[second], t1, atol=1e-4)
+    assert not np.allclose(run(second)[0], t1, atol=1e-4)  # the previous frame mattered
+
+
+def test_cli_writes_tables_for_every_subset_and_method(small_world, checkpoints, tmp_path, capsys):
+    out = tmp_path / "eval.json"
+    args = ["--checkpoint", str(checkpoints["tiny"]), "--data", str(small_world),
+            "--ad-mlp", str(checkpoints["ad_mlp"]), "--json", str(out),
+            "--markdown", str(tmp_path / "e.md")]  # fmt: skip
+    assert main(args) == 0
+    report = json.loads(out.read_text())
+    assert report["model"] == "tiny" and not report["blank_cameras"]
+    reader = WorldReader(small_world, "val")
+    results = report["results"]
+    assert results["val"]["samples"] == len(reader)
+    for tag, row in results.items():
+        if tag != "val":
+            assert row["samples"] == len(reader.indices(tag=tag)) > 0
+        for protocol in ("vad", "standard"):
+            assert set(row[protocol]) == {CV, "AD-MLP", "tiny"}
+    # the constant-velocity row is the metric of the baseline itself
+    labels = load_labels(reader)
+    cv = constant_velocity(labels["ego_history"], labels["ego_status"])
+    valid = labels["ego_future_mask"].all(1)
+    err = np.linalg.norm(cv - labels["ego_future"], axis=-1)[valid].mean()
+    assert results["val"]["standard"][CV]["L2_all"] == pytest.approx(err)
+    assert "| tiny |" in (tmp_path / "e.md").read_text() and "| AD-MLP |" in capsys.readouterr().out
+
+    blank = tmp_path / "blank.json"
+    assert main([*args[:4], "--blank-cameras", "--json", str(blank)]) == 0
+    row = json.loads(blank.read_text())["results"]["val"]["standard"]
+    assert set(row) == {CV, "tiny (blank cameras)"}
+    assert row["tiny (blank cameras)"]["L2_all"] != results["val"]["standard"]["tiny"]["L2_all"]
+
+
+def test_cli_refuses_bad_input(small_world, checkpoints, tmp_path, capsys):
+    base = ["--data", str(small_world)]
+    assert main(["--checkpoint", str(tmp_path / "none.pt"), *base]) == 2
+    assert main(["--checkpoint", str(checkpoints["ad_mlp"]), *base]) == 2
+    assert main(["--checkpoint", str(checkpoints["tiny"]), "--ad-mlp", str(checkpoints["tiny"]), *base]) == 2
+    assert main(["--checkpoint", str(checkpoints["tiny"]), "--data", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "no checkpoint" in err and "not a planner" in err and "not an AD-MLP" in err
