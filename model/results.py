@@ -1,0 +1,118 @@
+"""The README's results tables, generated from the shipped evaluation JSON files, never typed:
+``python -m model.results [--artifacts artifacts] [--write README.md]``.
+
+Reads ``<artifacts>/<model>/eval.json`` and ``eval_blank.json`` (written by ``model.evaluate``),
+prints the tables, and with ``--write`` replaces the block between the two RESULTS markers of
+the given file. ``--check`` exits 1 when that block is stale.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from model.evaluate import CV
+from model.metrics import PROTOCOLS, metric_table
+
+BEGIN, END = "<!-- RESULTS:BEGIN (python -m model.results --write README.md) -->", "<!-- RESULTS:END -->"
+EVAL_FILES = ("eval.json", "eval_blank.json")
+
+
+def load_reports(artifacts: Path) -> list[dict]:
+    """Every evaluation report under ``artifacts``, in a stable order (folder, then file)."""
+    reports = []
+    for folder in sorted(p for p in artifacts.iterdir() if p.is_dir()):
+        for name in EVAL_FILES:
+            if (folder / name).is_file():
+                reports.append(json.loads((folder / name).read_text()) | {"_file": f"{folder.name}/{name}"})
+    return reports
+
+
+def merged_rows(reports: list[dict], subset: str, protocol: str) -> dict[str, dict]:
+    """One row per method over all reports: the baselines once (they are the same in every
+    report of a split), then each model as evaluated."""
+    rows: dict[str, dict] = {}
+    for report in reports:
+        row = report["results"].get(subset)
+        if row is None:
+            continue
+        for method, metrics in row[protocol].items():
+            rows.setdefault(method, metrics)
+    baselines = [m for m in (CV, "AD-MLP") if m in rows]
+    return {m: rows[m] for m in baselines} | {m: v for m, v in rows.items() if m not in baselines}
+
+
+def subset_table(reports: list[dict], subsets: list[str]) -> str:
+    """L2 Ave_all and collision Ave_all (standardized) per subset: the paper's Table 3 view."""
+    head = "| Method | " + " | ".join(f"{s} L2 / Col. (n={n})" for s, n in subsets) + " |"
+    lines = [head, "|---" + "|---:" * len(subsets) + "|"]
+    per = {s: merged_rows(reports, s, "standard") for s, _ in subsets}
+    for method in per[subsets[0][0]]:
+        cells = []
+        for s, _ in subsets:
+            m = per[s].get(method)
+            cells.append("n/a" if m is None else f"{m['L2_all']:.2f} / {m['col_all']:.2f}")
+        lines.append(f"| {method} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def render(artifacts: Path) -> str:
+    reports = load_reports(artifacts)
+    if not reports:
+        raise FileNotFoundError(f"no {' or '.join(EVAL_FILES)} under {artifacts}/*/")
+    split = reports[0]["split"]
+    first = reports[0]["results"]
+    parts = [f"Split `{split}` ({first[split]['samples']} samples); from "
+             + ", ".join(f"`artifacts/{r['_file']}`" for r in reports) + ".\n"]  # fmt: skip
+    for protocol in reversed(PROTOCOLS):  # the standardized protocol first: it is the bar
+        parts.append(f"\n{split}, {protocol} protocol:\n\n")
+        parts.append(metric_table(merged_rows(reports, split, protocol), protocol))
+    subsets = [(s, row["samples"]) for s, row in first.items() if s != split]
+    if subsets:
+        parts.append("\nTargeted and long-tail splits, standardized L2 Ave_all (m) / Col. Ave_all (%):\n\n")
+        parts.append(subset_table(reports, subsets))
+    return "".join(parts)
+
+
+def replace_block(text: str, block: str) -> str:
+    if BEGIN not in text or END not in text:
+        raise ValueError(f"the file has no {BEGIN} ... {END} block")
+    head, rest = text.split(BEGIN, 1)
+    _, tail = rest.split(END, 1)
+    return f"{head}{BEGIN}\n{block}{END}{tail}"
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m model.results", description=__doc__.split("\n")[0])
+    p.add_argument("--artifacts", default="artifacts", type=Path)
+    p.add_argument("--write", type=Path, help="replace the RESULTS block of this file")
+    p.add_argument("--check", type=Path, help="exit 1 if this file's RESULTS block is stale")
+    args = p.parse_args(argv)
+    try:
+        block = render(args.artifacts)
+    except FileNotFoundError as err:
+        print(err, file=sys.stderr)
+        return 2
+    print(block)
+    for path, write in ((args.write, True), (args.check, False)):
+        if path is None:
+            continue
+        text = path.read_text()
+        try:
+            new = replace_block(text, block)
+        except ValueError as err:
+            print(f"{path}: {err}", file=sys.stderr)
+            return 2
+        if write:
+            path.write_text(new)
+        elif new != text:
+            print(f"{path}: the results block is stale; run python -m model.results --write {path}",
+                  file=sys.stderr)  # fmt: skip
+            return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
