@@ -143,7 +143,11 @@ def main(argv: list[str] | None = None) -> int:
                           collate_fn=collate, drop_last=True)  # fmt: skip
 
     gen = torch.Generator()  # previous-BEV drops, reseeded per step so a resumed run draws the same
-    log = open(out_dir / "metrics.jsonl", "a")  # noqa: SIM115 (kept open for the run)
+    log_path = out_dir / "metrics.jsonl"
+    if rank == 0 and log_path.exists():  # a resumed run drops the rows logged after its checkpoint
+        rows = [line for line in log_path.read_text().splitlines() if json.loads(line)["step"] <= step]
+        log_path.write_text("".join(f"{line}\n" for line in rows))
+    log = open(log_path, "a")  # noqa: SIM115 (kept open for the run)
     bar = None
     if rank == 0:
         from tqdm import tqdm

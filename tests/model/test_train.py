@@ -39,6 +39,9 @@ def test_resume_continues_exactly(data, tmp_path):
     assert main(_args(data, tmp_path / "split", "--steps", "6", "--stop-at", "3")) == 0
     assert load_model(tmp_path / "split" / "checkpoint.pt")[1]["step"] == 3
     assert main(_args(data, tmp_path / "split", "--steps", "6", "--resume")) == 0
+    log = (tmp_path / "split" / "metrics.jsonl").read_text().splitlines()
+    steps = [json.loads(line)["step"] for line in log]
+    assert steps == sorted(set(steps)) and steps[-1] == 6  # one row per logged step, across the resume
     a, _ = load_model(tmp_path / "whole" / "checkpoint.pt")
     b, state = load_model(tmp_path / "split" / "checkpoint.pt")
     assert state["step"] == 6
