@@ -6,7 +6,8 @@ EXTRAS ?= serve,train,loadtest,dev
 comma  := ,
 STAMP  := $(VENV)/.installed-$(subst $(comma),-,$(EXTRAS))
 
-.PHONY: install test lint serve data preview bench-world clean
+.PHONY: install test lint serve data preview bench-world train-tiny train-base train-ad_mlp \
+        ship-ad_mlp results latency clean  # ship-% is a pattern rule: make skips those for .PHONY names
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -36,6 +37,38 @@ preview: $(STAMP)
 
 bench-world: $(STAMP)
 	$(PY) -m model.world bench
+
+# Stage 1 (issue 3): the recipes that made artifacts/. A stopped run continues with RESUME=--resume.
+DATA ?= data/world
+RUNS ?= runs
+RESUME ?=
+train-tiny: $(STAMP)
+	$(PY) -m model.train --config tiny --data $(DATA) --out $(RUNS)/tiny --steps 4500 --lr 5e-4 --workers 1 $(RESUME)
+
+train-base: $(STAMP)
+	$(PY) -m model.train --config base --data $(DATA) --out $(RUNS)/base --steps 3000 --lr 5e-4 --workers 1 $(RESUME)
+
+train-ad_mlp: $(STAMP)
+	$(PY) -m model.train --config ad_mlp --data $(DATA) --out $(RUNS)/ad_mlp --steps 4000 --batch-size 64 \
+		--lr 1e-3 --workers 0 $(RESUME)
+
+ship-ad_mlp: $(STAMP)
+	$(PY) -m model.checkpoint $(RUNS)/ad_mlp/checkpoint.pt artifacts/ad_mlp/checkpoint.pt
+
+ship-%: $(STAMP)
+	$(PY) -m model.checkpoint $(RUNS)/$*/checkpoint.pt artifacts/$*/checkpoint.pt
+	$(PY) -m model.evaluate --checkpoint artifacts/$*/checkpoint.pt --data $(DATA) \
+		--ad-mlp artifacts/ad_mlp/checkpoint.pt --json artifacts/$*/eval.json --markdown artifacts/$*/eval.md
+	$(PY) -m model.evaluate --checkpoint artifacts/$*/checkpoint.pt --data $(DATA) --blank-cameras \
+		--json artifacts/$*/eval_blank.json --markdown artifacts/$*/eval_blank.md
+	$(PY) -m model.visualize --checkpoint artifacts/$*/checkpoint.pt --data $(DATA) --index 1234 \
+		--out artifacts/$*/plan.png
+
+results: $(STAMP)
+	$(PY) -m model.results --write README.md
+
+latency: $(STAMP)
+	$(PY) -m model.latency
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache

@@ -50,3 +50,34 @@ def load_model(path: str | Path, map_location: str = "cpu") -> tuple[nn.Module, 
     model, _ = build(config_from(state))
     model.load_state_dict(state["model"])
     return model.eval(), state
+
+
+def slim(src: str | Path, dst: str | Path) -> dict:
+    """Copy a training checkpoint without its optimiser state (a third of the size): what ships."""
+    state = torch.load(src, map_location="cpu", weights_only=False)
+    model, _ = build(config_from(state))
+    model.load_state_dict(state["model"])
+    Path(dst).parent.mkdir(parents=True, exist_ok=True)
+    save_checkpoint(Path(dst), config_from(state), model, step=state["step"], args=state.get("args"))
+    return state
+
+
+def main(argv: list[str] | None = None) -> int:
+    import argparse
+    import sys
+
+    p = argparse.ArgumentParser(prog="python -m model.checkpoint", description="Write a slim copy to ship.")
+    p.add_argument("src", help="a training checkpoint.pt")
+    p.add_argument("dst", help="where the slim copy goes")
+    args = p.parse_args(argv)
+    if not Path(args.src).is_file():
+        print(f"no checkpoint at {args.src}", file=sys.stderr)
+        return 2
+    state = slim(args.src, args.dst)
+    size = Path(args.dst).stat().st_size / 2**20
+    print(f"{args.dst}: {state['config']['name']} at step {state['step']}, {size:.1f} MiB")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

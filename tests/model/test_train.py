@@ -79,3 +79,18 @@ def test_ddp_two_processes(data, tmp_path):
         assert run.returncode == 0, run.stderr[-3000:]
     assert load_model(tmp_path / "steps" / "checkpoint.pt")[1]["step"] == 4
     assert load_model(tmp_path / "clock" / "checkpoint.pt")[1]["step"] == 1
+
+
+def test_slim_checkpoint_keeps_the_model_only(data, tmp_path):
+    from model.checkpoint import main as checkpoint_cli
+
+    assert main(_args(data, tmp_path / "run", "--steps", "2")) == 0
+    src, dst = tmp_path / "run" / "checkpoint.pt", tmp_path / "ship" / "tiny.pt"
+    assert checkpoint_cli([str(src), str(dst)]) == 0
+    a, full = load_model(src)
+    b, slim = load_model(dst)
+    assert "optimizer" not in slim and slim["step"] == full["step"] == 2 and b.cfg == a.cfg
+    assert dst.stat().st_size < 0.5 * src.stat().st_size
+    for pa, pb in zip(a.state_dict().values(), b.state_dict().values(), strict=True):
+        torch.testing.assert_close(pa, pb)
+    assert checkpoint_cli([str(tmp_path / "none.pt"), str(dst)]) == 2
