@@ -51,3 +51,17 @@ def test_config_round_trip_and_sizes():
     tiny = sum(p.numel() for p in Planner(TINY).parameters())
     base = sum(p.numel() for p in Planner(BASE).parameters())
     assert base > 2 * tiny
+
+
+def test_ego_status_variant_listens_to_the_status():
+    from dataclasses import replace
+
+    torch.manual_seed(0)
+    cfg = replace(TINY, use_ego_status=True, name="tiny+")
+    model = Planner(cfg).eval()
+    images, ego2img, command = _inputs(cfg)
+    with torch.no_grad():
+        slow = model(images, ego2img, command, torch.zeros(2, 3))["trajectory"]
+        fast = model(images, ego2img, command, torch.tensor([[12.0, 0.0, 0.0]] * 2))["trajectory"]
+    assert not torch.allclose(slow, fast)
+    assert sum(p.numel() for p in model.parameters()) > sum(p.numel() for p in Planner(TINY).parameters())
