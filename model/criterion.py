@@ -166,8 +166,11 @@ class Criterion(nn.Module):
         m_cls = batch["map_cls"][:, :, None].expand(-1, -1, pts.shape[2])
         m_mask = batch["map_mask"][:, :, None].expand(-1, -1, pts.shape[2])
         map_t = rasterize(pts.flatten(1, 2), m_cls.flatten(1), m_mask.flatten(1), out["bev_map_logits"].shape)
+        # normalised by the occupied cells, as CenterNet: a mean over the mostly empty grid
+        # leaves too little gradient for the heads to find the agents within the budget
+        positives = agent_t.sum().clamp(min=1.0)
         return {
-            "bev_agents": sigmoid_focal(out["bev_agent_logits"], agent_t) * 10.0,
+            "bev_agents": sigmoid_focal(out["bev_agent_logits"], agent_t) * agent_t.numel() / positives,
             "bev_map": F.binary_cross_entropy_with_logits(out["bev_map_logits"], map_t),
         }
 

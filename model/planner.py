@@ -22,6 +22,7 @@ NUM_CAMS = 6
 AGENT_CLASSES, MAP_CLASSES = 6, 3
 MEAN = (0.485, 0.456, 0.406)
 STD = (0.229, 0.224, 0.225)
+PRIOR_BIAS = -4.595  # log(0.01 / 0.99)
 
 
 def conv_bn(c_in: int, c_out: int, stride: int = 1) -> nn.Sequential:
@@ -166,6 +167,8 @@ class Planner(nn.Module):
         self.ego_status = mlp(3, d) if cfg.use_ego_status else None
         self.plan_layers = nn.ModuleList(DecoderLayer(d, cfg.heads) for _ in range(cfg.planner_layers))
         self.plan_head = mlp(d, cfg.modes * cfg.waypoints * 2, 2 * d)
+        for head in (self.agent_cls, self.map_cls, self.bev_agent_head):
+            nn.init.constant_(head.bias, PRIOR_BIAS)  # focal-loss heads start at p = 0.01 (RetinaNet)
 
     def lift_bev(self, images: Tensor, ego2img: Tensor) -> Tensor:
         """This frame's own BEV, before temporal fusion: images uint8 [B, 6, 3, H, W], ego2img
