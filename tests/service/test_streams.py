@@ -1,0 +1,43 @@
+"""Stream state is bounded by count and age, and kept per model."""
+
+import numpy as np
+
+from service.streams import StreamStates
+
+
+class Clock:
+    def __init__(self):
+        self.t = 0.0
+
+    def __call__(self):
+        return self.t
+
+
+def test_bounded_by_count_least_recently_used_first():
+    s = StreamStates(max_streams=2, ttl_s=100, clock=Clock())
+    s.put("tiny", "a", np.zeros(3))
+    s.put("tiny", "b", np.ones(3))
+    assert s.get("tiny", "a") is not None  # a is now the most recent
+    s.put("tiny", "c", np.ones(3))
+    assert s.get("tiny", "b") is None and s.get("tiny", "a") is not None and s.get("tiny", "c") is not None
+    assert s.counts() == {"tiny": 2} and s.nbytes() == 2 * 3 * 4
+
+
+def test_expires_and_separates_models():
+    clock = Clock()
+    s = StreamStates(max_streams=10, ttl_s=5, clock=clock)
+    s.put("tiny", "car1", np.full(2, 7.0))
+    assert s.get("base", "car1") is None  # another model never sees tiny's features
+    clock.t = 4.0
+    np.testing.assert_array_equal(s.get("tiny", "car1"), [7.0, 7.0])
+    s.put("base", "car1", np.zeros(2))
+    clock.t = 6.0
+    assert s.get("tiny", "car1") is None and s.counts() == {"base": 1}
+
+
+def test_stores_a_copy():
+    s = StreamStates()
+    bev = np.zeros(4, np.float32)
+    s.put("tiny", "x", bev)
+    bev[:] = 9
+    assert s.get("tiny", "x").sum() == 0
