@@ -46,7 +46,7 @@ train-tiny: $(STAMP)
 	$(PY) -m model.train --config tiny --data $(DATA) --out $(RUNS)/tiny --steps 4000 --lr 5e-4 --workers 1 $(RESUME)
 
 train-base: $(STAMP)
-	$(PY) -m model.train --config base --data $(DATA) --out $(RUNS)/base --steps 3500 --lr 5e-4 --workers 1 $(RESUME)
+	$(PY) -m model.train --config base --data $(DATA) --out $(RUNS)/base --steps 3000 --lr 5e-4 --workers 1 $(RESUME)
 
 train-ad_mlp: $(STAMP)
 	$(PY) -m model.train --config ad_mlp --data $(DATA) --out $(RUNS)/ad_mlp --steps 4000 --batch-size 64 \
@@ -68,7 +68,7 @@ results: $(STAMP)
 	$(PY) -m model.results --write README.md
 
 latency: $(STAMP)
-	$(PY) -m model.latency
+	$(PY) -m export.bench --models artifacts/tiny artifacts/base
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache

@@ -25,7 +25,7 @@ class DeadlineExceeded(Exception):
     """The request's deadline passed before its result was ready."""
 
 
-@dataclass
+@dataclass(eq=False)  # compared by identity: items may hold arrays
 class _Job:
     item: Any
     deadline: float  # time.monotonic()
@@ -102,10 +102,14 @@ class MicroBatcher:
                 except TimeoutError:
                     break
             start = time.monotonic()
-            live = [j for j in jobs if j.deadline > start and not j.future.done()]
+            live = []
             for j in jobs:
-                if j not in live and not j.future.done():
+                if j.future.done():  # its client gave up already
+                    continue
+                if j.deadline <= start:
                     j.future.set_exception(DeadlineExceeded())
+                else:
+                    live.append(j)
             if not live:
                 continue
             try:

@@ -5,6 +5,7 @@ import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 
+import numpy as np
 import pytest
 
 from service.batcher import DeadlineExceeded, MicroBatcher, QueueFull
@@ -20,12 +21,13 @@ def test_concurrent_requests_share_batches_and_keep_their_results():
     def run(items):
         calls.append(len(items))
         time.sleep(0.01)
-        return [x * 10 for x in items]
+        return [x["v"] * 10 for x in items]
 
     async def main():
         b = MicroBatcher(run, ThreadPoolExecutor(1), max_batch=4, max_delay_s=0.02, queue_size=64)
         b.start()
-        out = await asyncio.gather(*(b.submit(i, timeout_s=5) for i in range(10)))
+        # items holding arrays (as frames do) must not be compared by value
+        out = await asyncio.gather(*(b.submit({"v": i, "a": np.zeros(3)}, timeout_s=5) for i in range(10)))
         await b.stop()
         return out
 

@@ -1,0 +1,117 @@
+"""PyTorch eager vs ONNX Runtime, per planner size and batch: ``python -m export.bench
+[--models artifacts/tiny artifacts/base] [--batch 1 8] [--runs 50] [--threads 2]``.
+
+For each model folder (its ``planner.onnx``; without folders, freshly initialised Tiny and Base
+exported on the fly) and batch size: median and p90 latency over ``--runs`` runs after a
+warm-up, the eager/ORT ratio, and the achieved GFLOP/s (FLOPs counted by PyTorch's
+FlopCounterMode) beside this machine's measured float32 matmul peak at the same thread count.
+Run it alone: anything else on a two-core machine skews the figures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch.utils.flop_counter import FlopCounterMode
+
+from export.exporter import export_onnx, session
+from export.graph import PlanGraph, example_inputs
+from model.checkpoint import load_model
+from model.config import BASE, TINY
+from model.planner import Planner
+
+
+def timed(fn, runs: int, warmup: int = 5) -> tuple[float, float]:
+    """(median, p90) seconds of fn() over ``runs`` calls."""
+    for _ in range(warmup):
+        fn()
+    times = []
+    for _ in range(runs):
+        t = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t)
+    return float(np.median(times)), float(np.percentile(times, 90))
+
+
+def matmul_peak(threads: int, n: int = 1024) -> float:
+    """GFLOP/s of a float32 n x n matmul in PyTorch at ``threads`` threads: the machine's peak."""
+    torch.set_num_threads(threads)
+    a, b = torch.randn(n, n), torch.randn(n, n)
+    med, _ = timed(lambda: a @ b, runs=20)
+    return 2 * n**3 / med / 1e9
+
+
+def flops(graph: PlanGraph, inputs: dict) -> int:
+    with FlopCounterMode(display=False) as counter, torch.no_grad():
+        graph(**inputs)
+    return counter.get_total_flops()
+
+
+def bench_model(planner: Planner, onnx_path: Path, batch: int, runs: int, threads: int) -> dict:
+    torch.set_num_threads(threads)
+    graph = PlanGraph(planner.eval())
+    inputs = example_inputs(planner, batch=batch)
+    with torch.no_grad():
+        eager = timed(lambda: graph(**inputs), runs)
+    sess = session(onnx_path, threads=threads)
+    feed = {k: v.numpy() for k, v in inputs.items()}
+    ort = timed(lambda: sess.run(["trajectory", "bev"], feed), runs)
+    gflop = flops(graph, inputs) / 1e9
+    return {"batch": batch, "gflop": gflop, "eager_ms": eager[0] * 1e3, "eager_p90_ms": eager[1] * 1e3,
+            "ort_ms": ort[0] * 1e3, "ort_p90_ms": ort[1] * 1e3, "speedup": eager[0] / ort[0],
+            "ort_gflops": gflop / ort[0], "ort_fps": batch / ort[0]}  # fmt: skip
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m export.bench", description=__doc__.split("\n")[0])
+    p.add_argument("--models", nargs="*", default=[], help="model folders (planner.onnx, checkpoint.pt)")
+    p.add_argument("--batch", nargs="+", type=int, default=[1, 8])
+    p.add_argument("--runs", type=int, default=50)
+    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--json", help="write the rows here too")
+    args = p.parse_args(argv)
+    models: list[tuple[Planner, Path]] = []
+    tmp = tempfile.TemporaryDirectory()
+    for folder in map(Path, args.models):
+        ckpt, onnx_path = folder / "checkpoint.pt", folder / "planner.onnx"
+        if not (ckpt.is_file() and onnx_path.is_file()):
+            print(f"{folder} needs checkpoint.pt and planner.onnx (run python -m export first)",
+                  file=sys.stderr)  # fmt: skip
+            return 2
+        models.append((load_model(ckpt)[0], onnx_path))
+    if not models:
+        torch.manual_seed(0)
+        for cfg in (TINY, BASE):
+            planner = Planner(cfg).eval()
+            models.append((planner, export_onnx(planner, Path(tmp.name) / f"{cfg.name}.onnx")))
+    peak = matmul_peak(args.threads)
+    print(f"{args.threads} threads, {args.runs} runs; float32 matmul peak {peak:.0f} GFLOP/s")
+    print("| model | batch | GFLOP | eager ms (p90) | ORT ms (p90) | eager / ORT | ORT GFLOP/s (% peak) "
+          "| FPS |")  # fmt: skip
+    print("|---|---:|---:|---:|---:|---:|---:|---:|")
+    rows = []
+    for planner, path in models:
+        for batch in args.batch:
+            r = bench_model(planner, path, batch, args.runs, args.threads) | {"model": planner.cfg.name}
+            rows.append(r)
+            print(f"| {r['model']} | {batch} | {r['gflop']:.2f} "
+                  f"| {r['eager_ms']:.1f} ({r['eager_p90_ms']:.1f}) "
+                  f"| {r['ort_ms']:.1f} ({r['ort_p90_ms']:.1f}) | {r['speedup']:.2f} "
+                  f"| {r['ort_gflops']:.1f} ({100 * r['ort_gflops'] / peak:.0f}%) | {r['ort_fps']:.0f} |",
+                  flush=True)  # fmt: skip
+    if args.json:
+        report = {"peak_gflops": peak, "threads": args.threads, "rows": rows}
+        Path(args.json).write_text(json.dumps(report, indent=1) + "\n")
+    tmp.cleanup()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

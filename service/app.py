@@ -1,0 +1,112 @@
+"""The app factory: ``create_app(Settings())`` builds a FastAPI app; nothing happens at import.
+
+Models load in the lifespan and are warmed before /readyz turns true. Every failure a client
+can cause comes back as JSON ``{"detail": ..., "reason": ...}`` with a 4xx status, counted in
+``dima_request_failures_total``; the service keeps serving.
+"""
+
+from __future__ import annotations
+
+import time
+from contextlib import asynccontextmanager
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+
+from service.routers import health, models, plan
+from service.settings import Settings
+from service.state import ApiError, AppState
+
+_UNTIMED = {"/metrics", "/healthz", "/readyz"}
+
+
+class BodyLimit:
+    """Pure ASGI middleware: a body over ``limit`` bytes gets 413 before it is all read, whether
+    or not the client declared its length."""
+
+    def __init__(self, app, limit: int):
+        self.app, self.limit = app, limit
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] != "http":
+            return await self.app(scope, receive, send)
+        declared = dict(scope.get("headers") or []).get(b"content-length")
+        if declared is not None and declared.isdigit() and int(declared) > self.limit:
+            return await self._refuse(scope, send)
+        seen = 0
+
+        async def limited():
+            nonlocal seen
+            message = await receive()
+            if message["type"] == "http.request":
+                seen += len(message.get("body", b""))
+                if seen > self.limit:
+                    raise _TooLarge
+            return message
+
+        try:
+            await self.app(scope, limited, send)
+        except _TooLarge:
+            await self._refuse(scope, send)
+
+    async def _refuse(self, scope, send):
+        mb = self.limit / 2**20
+        body = JSONResponse({"detail": f"body over {mb:.0f} MiB", "reason": "too_large"}, status_code=413)
+        await body(scope, None, send)
+
+
+class _TooLarge(Exception):
+    pass
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    settings = settings or Settings()
+    state = AppState(settings)
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI):
+        await state.start()
+        yield
+        await state.stop()
+
+    app = FastAPI(title="DiMA-serve", version="0.1.0", lifespan=lifespan,
+                  description="Plans a trajectory from six camera frames.")  # fmt: skip
+    app.state.dima = state
+
+    def fail(request: Request, status: int, reason: str, message: str, headers=None) -> JSONResponse:
+        if state.metrics is not None:
+            state.metrics.failures.labels(request.url.path, reason).inc()
+        return JSONResponse({"detail": message, "reason": reason}, status_code=status, headers=headers)
+
+    @app.exception_handler(ApiError)
+    async def api_error(request: Request, err: ApiError):
+        return fail(request, err.status, err.reason, err.message, err.headers)
+
+    @app.exception_handler(RequestValidationError)
+    async def validation_error(request: Request, err: RequestValidationError):
+        msg = "; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in err.errors())
+        return fail(request, 422, "bad_request", msg)
+
+    @app.middleware("http")
+    async def observe(request: Request, call_next):
+        path = request.url.path
+        if path in _UNTIMED or state.metrics is None:
+            return await call_next(request)
+        t0 = time.perf_counter()
+        state.metrics.in_flight.labels(path).inc()
+        code = 500
+        try:
+            response = await call_next(request)
+            code = response.status_code
+            return response
+        finally:
+            state.metrics.in_flight.labels(path).dec()
+            model = getattr(request.state, "model", "")
+            mode = getattr(request.state, "mode", "")
+            state.metrics.request.labels(path, model, mode, str(code)).observe(time.perf_counter() - t0)
+
+    for router in (health.router, models.router, plan.router):
+        app.include_router(router)
+    app.add_middleware(BodyLimit, limit=int(settings.max_body_mb * 2**20))
+    return app

@@ -1,0 +1,38 @@
+"""Dependencies of the routers, as ``Annotated`` aliases."""
+
+from __future__ import annotations
+
+import hmac
+from typing import Annotated
+
+from fastapi import Depends, Request
+
+from service.state import ApiError, AppState
+
+
+def get_state(request: Request) -> AppState:
+    return request.app.state.dima
+
+
+def require_ready(state: Annotated[AppState, Depends(get_state)]) -> AppState:
+    if not state.ready:
+        raise ApiError(503, "not_ready", "models are still loading", headers={"Retry-After": "2"})
+    return state
+
+
+def require_key(request: Request, state: Annotated[AppState, Depends(get_state)]) -> None:
+    """Bearer API key, when the settings set one (constant-time comparison)."""
+    key = state.settings.api_key
+    if key is None:
+        return
+    scheme, _, token = request.headers.get("authorization", "").partition(" ")
+    if scheme.lower() != "bearer" or not token:
+        raise ApiError(401, "missing_api_key", "this service needs 'Authorization: Bearer <key>'",
+                       headers={"WWW-Authenticate": "Bearer"})  # fmt: skip
+    if not hmac.compare_digest(token.encode(), key.get_secret_value().encode()):
+        raise ApiError(401, "wrong_api_key", "the API key is wrong", headers={"WWW-Authenticate": "Bearer"})
+
+
+StateDep = Annotated[AppState, Depends(get_state)]
+ReadyDep = Annotated[AppState, Depends(require_ready)]
+AuthDep = Depends(require_key)

@@ -1,0 +1,98 @@
+"""The model repository: each ``<model_dir>/<name>/`` holds ``manifest.json`` and ``planner.onnx``
+(written by ``python -m export``). Loading checks the graph's sha256 against the manifest, opens
+one ONNX Runtime session and warms it; ``run`` plans a batch of frames in one call.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from model.world.camera import CameraRig
+
+PLANNER, MANIFEST = "planner.onnx", "manifest.json"
+
+
+class ModelLoadError(RuntimeError):
+    pass
+
+
+@dataclass
+class PlanInput:
+    """One frame: images uint8 [6, H, W, 3] at the model's size, ego2img float32 [6, 4, 4] for
+    that size, command (0 right, 1 left, 2 straight), ego_status [3] or None, prev_bev or None."""
+
+    images: np.ndarray
+    ego2img: np.ndarray
+    command: int
+    ego_status: np.ndarray | None = None
+    prev_bev: np.ndarray | None = None
+
+
+class ServedModel:
+    def __init__(self, folder: Path, threads: int):
+        import onnxruntime as ort
+
+        self.folder = folder
+        manifest_path, graph = folder / MANIFEST, folder / PLANNER
+        if not (manifest_path.is_file() and graph.is_file()):
+            raise ModelLoadError(f"{folder} needs {MANIFEST} and {PLANNER}: run python -m export")
+        self.manifest = json.loads(manifest_path.read_text())
+        with open(graph, "rb") as f:
+            self.sha256 = hashlib.file_digest(f, "sha256").hexdigest()
+        if self.sha256 != self.manifest["files"][PLANNER]:
+            raise ModelLoadError(f"{graph} does not match the sha256 in its manifest")
+        opts = ort.SessionOptions()
+        opts.intra_op_num_threads = threads
+        opts.inter_op_num_threads = 1
+        # the graph was optimised offline by export; redoing it would only slow the start
+        opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_DISABLE_ALL
+        self.session = ort.InferenceSession(str(graph), opts, providers=["CPUExecutionProvider"])
+        self.inputs = [i.name for i in self.session.get_inputs()]
+        self.outputs = [o.name for o in self.session.get_outputs()]
+        m = self.manifest
+        self.name, self.version = m["name"], m["version"]
+        self.image_size: tuple[int, int] = tuple(m["image_size"])
+        self.uses_ego_status, self.temporal = m["uses_ego_status"], m["temporal"]
+        cfg = m["config"]
+        self.bev_shape = (cfg["dim"], *cfg["bev_size"])
+        self.default_ego2img = CameraRig.build(*self.image_size).ego2img
+        self.waypoint_times = m["waypoint_times_s"]
+
+    def run(self, frames: list[PlanInput]) -> list[dict[str, np.ndarray]]:
+        """Plan a batch: one dict of output arrays (batch axis dropped) per frame, in order."""
+        b = len(frames)
+        feed = {
+            "images": np.stack([f.images for f in frames]).transpose(0, 1, 4, 2, 3),  # [B, 6, 3, H, W]
+            "ego2img": np.stack([f.ego2img for f in frames]).astype(np.float32),
+            "command": np.array([f.command for f in frames], dtype=np.int64),
+        }
+        if self.uses_ego_status:
+            feed["ego_status"] = np.stack([f.ego_status for f in frames]).astype(np.float32)
+        if self.temporal:
+            zeros = np.zeros(self.bev_shape, np.float32)
+            feed["prev_bev"] = np.stack([zeros if f.prev_bev is None else f.prev_bev for f in frames])
+            feed["has_prev"] = np.array([float(f.prev_bev is not None) for f in frames], np.float32)
+        feed["images"] = np.ascontiguousarray(feed["images"])
+        out = dict(zip(self.outputs, self.session.run(None, {k: feed[k] for k in self.inputs}), strict=True))
+        return [{k: v[i] for k, v in out.items()} for i in range(b)]
+
+    def warmup(self, runs: int) -> None:
+        h, w = self.image_size
+        frame = PlanInput(np.zeros((6, h, w, 3), np.uint8), self.default_ego2img, 2, np.zeros(3, np.float32))
+        for _ in range(runs):
+            self.run([frame])
+
+
+def load_models(model_dir: Path, names: list[str], threads: int) -> dict[str, ServedModel]:
+    models = {}
+    for name in names:
+        folder = Path(model_dir) / name
+        if not folder.is_dir():
+            raise ModelLoadError(f"no model folder {folder} (see DIMA_MODEL_DIR, DIMA_MODELS)")
+        models[name] = ServedModel(folder, threads)
+    return models

@@ -1,0 +1,25 @@
+"""Liveness, readiness and metrics: open without an API key (probes and scrapers have none)."""
+
+from fastapi import APIRouter, Response
+from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
+
+from service.deps import StateDep
+
+router = APIRouter(tags=["health"])
+
+
+@router.get("/healthz", summary="the process is up")
+def healthz() -> dict:
+    return {"status": "ok"}
+
+
+@router.get("/readyz", summary="models loaded and warmed")
+def readyz(state: StateDep, response: Response) -> dict:
+    if not state.ready:
+        response.status_code = 503
+    return {"ready": state.ready, "models": sorted(state.models)}
+
+
+@router.get("/metrics", summary="Prometheus metrics", include_in_schema=False)
+def metrics(state: StateDep) -> Response:
+    return Response(generate_latest(state.metrics.registry), media_type=CONTENT_TYPE_LATEST)

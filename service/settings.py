@@ -1,0 +1,32 @@
+"""Service settings: environment variables ``DIMA_*`` and command-line flags (pydantic-settings).
+
+Built in the app factory (``create_app(Settings(...))``), never at import time, so tests and
+several apps in one process each get their own.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from pydantic import Field, SecretStr
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+
+class Settings(BaseSettings):
+    model_config = SettingsConfigDict(env_prefix="DIMA_", cli_parse_args=False, protected_namespaces=())
+
+    model_dir: Path = Field(Path("artifacts"), description="the model repository: one folder per model")
+    models: list[str] = Field(["tiny", "base"], description="which model folders to load")
+    default_model: str = Field("tiny", description="served when a request names no model")
+    host: str = Field("127.0.0.1", description="bind address")
+    port: int = Field(8000, ge=0, le=65535, description="bind port (0: any free port)")
+    ort_threads: int = Field(2, ge=1, le=64, description="ONNX Runtime intra-op threads per session")
+    max_batch: int = Field(8, ge=1, le=64, description="largest micro-batch")
+    max_batch_delay_ms: float = Field(2.0, ge=0, le=100, description="how long a batch waits for company")
+    queue_size: int = Field(64, ge=1, le=10_000, description="requests queued per model before 503")
+    deadline_ms: float = Field(2000.0, gt=0, description="a request not answered by then gets 504")
+    max_body_mb: float = Field(32.0, gt=0, description="larger request bodies get 413")
+    api_key: SecretStr | None = Field(None, description="bearer key for all but health, metrics")
+    max_streams: int = Field(1024, ge=0, description="stream states kept (LRU)")
+    stream_ttl_s: float = Field(30.0, gt=0, description="a stream silent this long is forgotten")
+    warmup_runs: int = Field(3, ge=0, le=100, description="inference runs per model before ready")

@@ -1,0 +1,24 @@
+"""The benchmark runs end to end on a small model (its figures are printed, never asserted)."""
+
+from dataclasses import replace
+
+import torch
+
+from export.bench import bench_model, main, matmul_peak
+from export.exporter import export_onnx
+from model.config import TINY
+from model.planner import Planner
+
+
+def test_bench_rows_are_complete(tmp_path):
+    torch.manual_seed(0)
+    planner = Planner(replace(TINY, image_size=(32, 48))).eval()
+    path = export_onnx(planner, tmp_path / "p.onnx")
+    r = bench_model(planner, path, batch=2, runs=3, threads=1)
+    assert r["gflop"] > 0 and r["ort_ms"] > 0 and r["eager_ms"] > 0 and r["ort_fps"] > 0
+    assert matmul_peak(1, n=256) > 0
+
+
+def test_refuses_a_folder_without_a_graph(tmp_path, capsys):
+    assert main(["--models", str(tmp_path)]) == 2
+    assert "run python -m export first" in capsys.readouterr().err

@@ -1,0 +1,108 @@
+"""A real model repository and a real uvicorn server for the service tests.
+
+Two small planners are exported with ``python -m export``: ``tiny`` (temporal, vision only) and
+``base`` (the "+" variant: it needs the ego status). Frames are real JPEGs of a rendered scene.
+"""
+
+import io
+import socket
+import threading
+import time
+from dataclasses import replace
+
+import httpx
+import numpy as np
+import pytest
+import torch
+import uvicorn
+from PIL import Image
+
+from export.__main__ import main as export
+from model.checkpoint import save_checkpoint
+from model.config import TINY
+from model.planner import Planner
+from model.world.camera import CAMERAS
+from model.world.dataset import SceneRenderer, make_scene
+from service.app import create_app
+from service.settings import Settings
+
+
+@pytest.fixture(scope="session")
+def model_repo(tmp_path_factory):
+    root = tmp_path_factory.mktemp("artifacts")
+    small = replace(TINY, image_size=(32, 48))
+    for name, cfg in (("tiny", small), ("base", replace(small, name="base", use_ego_status=True))):
+        torch.manual_seed(0)
+        ckpt = root / f"{name}.pt"
+        save_checkpoint(ckpt, cfg, Planner(cfg), step=1)
+        assert export(["--checkpoint", str(ckpt), "--out", str(root / name)]) == 0
+    return root
+
+
+@pytest.fixture(scope="session")
+def scene_jpegs():
+    """Ten keyframes of one scene at 225x400 (16:9, as a camera), each {camera: JPEG bytes}."""
+    samples = SceneRenderer((225, 400)).samples(make_scene("val", 3, 0), qa=False)
+    frames = []
+    for s in samples:
+        frame = {}
+        for cam, img in zip(CAMERAS, s["images"], strict=True):
+            buf = io.BytesIO()
+            Image.fromarray(img).save(buf, format="JPEG", quality=90)
+            frame[cam] = buf.getvalue()
+        frames.append(frame)
+    return frames
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Server:
+    """uvicorn serving ``create_app(settings)`` in a thread, on a free loopback port."""
+
+    def __init__(self, settings: Settings):
+        self.settings = settings.model_copy(update={"port": free_port()})
+        self.url = f"http://127.0.0.1:{self.settings.port}"
+        config = uvicorn.Config(create_app(self.settings), host="127.0.0.1", port=self.settings.port,
+                                log_level="warning", access_log=False)  # fmt: skip
+        self.server = uvicorn.Server(config)
+        self.thread = threading.Thread(target=self.server.run, daemon=True)
+
+    def __enter__(self):
+        self.thread.start()
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            try:
+                if httpx.get(f"{self.url}/readyz", timeout=1).status_code == 200:
+                    return self
+            except httpx.TransportError:
+                pass
+            time.sleep(0.1)
+        raise RuntimeError("server did not become ready")
+
+    def __exit__(self, *exc):
+        self.server.should_exit = True
+        self.thread.join(10)
+
+
+@pytest.fixture(scope="module")
+def server(model_repo):
+    settings = Settings(model_dir=model_repo, models=["tiny", "base"], ort_threads=1, max_batch=4,
+                        max_batch_delay_ms=20, warmup_runs=1)  # fmt: skip
+    with Server(settings) as s:
+        yield s
+
+
+def multipart(frame: dict[str, bytes], meta: dict) -> dict:
+    """httpx ``files=`` for one request: a part per camera and the meta JSON."""
+    import json
+
+    files = [(cam, (f"{cam}.jpg", data, "image/jpeg")) for cam, data in frame.items()]
+    return {"files": files + [("meta", ("meta.json", json.dumps(meta), "application/json"))]}
+
+
+def waypoints(body: dict) -> np.ndarray:
+    return np.array([[w["x"], w["y"]] for w in body["waypoints"]])
