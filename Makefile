@@ -24,9 +24,17 @@ test: $(STAMP)
 lint: $(STAMP)
 	$(PY) -m ruff check . && $(PY) -m ruff format --check .
 
-# The service arrives with issue 4; until then `make serve` renders the world's preview.
-serve: $(STAMP)
-	$(PY) -m model.world preview --seed 0 --out preview.png
+# `make serve` installs what the Dockerfile installs (the serve extra: no torch) and serves the
+# shipped Tiny and Base from artifacts/ on port 8000.
+SERVE_STAMP := $(VENV)/.installed-serve
+$(SERVE_STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -e ".[serve]"
+	touch $@
+
+serve: $(SERVE_STAMP)
+	$(VENV)/bin/dima-serve --model_dir artifacts --models '["tiny","base"]' --port 8000
 
 data: $(STAMP)
 	$(PY) -m model.world generate --split train --out data/world

@@ -14,11 +14,11 @@ from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 
-from service.routers import health, models, plan
+from service.routers import health, models, plan, v2
 from service.settings import Settings
 from service.state import ApiError, AppState
 
-_UNTIMED = {"/metrics", "/healthz", "/readyz"}
+_UNTIMED = {"/metrics", "/healthz", "/readyz", "/v2/health/live", "/v2/health/ready"}
 
 
 class BodyLimit:
@@ -106,7 +106,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             mode = getattr(request.state, "mode", "")
             state.metrics.request.labels(path, model, mode, str(code)).observe(time.perf_counter() - t0)
 
-    for router in (health.router, models.router, plan.router):
+    for router in (health.router, models.router, plan.router, v2.router):
         app.include_router(router)
     app.add_middleware(BodyLimit, limit=int(settings.max_body_mb * 2**20))
     return app

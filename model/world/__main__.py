@@ -170,6 +170,34 @@ def cmd_stats(args) -> int:
     return 0
 
 
+def cmd_frames(args) -> int:
+    """One scene's keyframes as a camera rig would send them: a JPEG per camera and a meta.json."""
+    import io
+    import json
+
+    from PIL import Image
+
+    from model.world.camera import CAMERAS
+    from model.world.classes import COMMANDS
+    from model.world.dataset import SceneRenderer, make_scene
+
+    out = Path(args.out)
+    samples = SceneRenderer(args.image_size).samples(make_scene(args.split, args.scene, args.seed), qa=False)
+    for k, s in enumerate(samples[: args.frames]):
+        folder = out / f"frame{k}"
+        folder.mkdir(parents=True, exist_ok=True)
+        for cam, img in zip(CAMERAS, s["images"], strict=True):
+            buf = io.BytesIO()
+            Image.fromarray(img).save(buf, format="JPEG", quality=args.quality)
+            (folder / f"{cam}.jpg").write_bytes(buf.getvalue())
+        status = [round(float(v), 4) for v in s["ego_status"]]
+        meta = {"command": COMMANDS[int(s["command"])], "ego_status": status,
+                "stream_id": f"{args.split}-scene{args.scene}"}  # fmt: skip
+        (folder / "meta.json").write_text(json.dumps(meta) + "\n")
+    print(f"wrote {min(args.frames, len(samples))} frames of {args.split} scene {args.scene} to {out}/")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m model.world", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="cmd", required=True)
@@ -196,6 +224,15 @@ def main(argv: list[str] | None = None) -> int:
     st.add_argument("--data", required=True)
     st.add_argument("--split", nargs="+", default=["train", "val"])
     st.set_defaults(fn=cmd_stats)
+    f = sub.add_parser("frames", help="JPEG frames of one scene, as a camera rig sends them")
+    f.add_argument("--split", choices=["train", "val"], default="val")
+    f.add_argument("--scene", type=int, default=0)
+    f.add_argument("--seed", type=int, default=0)
+    f.add_argument("--frames", type=int, default=2, help="keyframes to write (at most 10)")
+    f.add_argument("--image-size", type=_size, default=(900, 1600), help="HxW (default: camera size)")
+    f.add_argument("--quality", type=int, default=90)
+    f.add_argument("--out", required=True)
+    f.set_defaults(fn=cmd_frames)
     args = parser.parse_args(argv)
     return args.fn(args)
 

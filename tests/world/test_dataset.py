@@ -129,3 +129,21 @@ def test_world_imports_no_torch_and_no_matplotlib():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
+
+
+def test_frames_command_writes_camera_jpegs(tmp_path, capsys):
+    from PIL import Image
+
+    from model.world.camera import CAMERAS
+
+    args = ["frames", "--scene", "2", "--frames", "2", "--image-size", "45x80", "--out", str(tmp_path)]
+    assert main(args) == 0
+    for k in range(2):
+        folder = tmp_path / f"frame{k}"
+        assert sorted(p.stem for p in folder.glob("*.jpg")) == sorted(CAMERAS)
+        with Image.open(folder / "CAM_FRONT.jpg") as img:
+            assert img.format == "JPEG" and img.size == (80, 45)
+        meta = json.loads((folder / "meta.json").read_text())
+        assert meta["command"] in ("right", "left", "straight") and len(meta["ego_status"]) == 3
+        assert meta["stream_id"] == "val-scene2"
+    capsys.readouterr()

@@ -1,0 +1,112 @@
+"""KServe V2 / Open Inference Protocol (JSON tensors), so standard clients (tritonclient's HTTP
+client, KServe's) can call the planner graphs directly: raw tensors in, raw tensors out, no
+frame decoding. Inference still runs in the inference executor, never on the event loop.
+The binary tensor extension is not implemented.
+"""
+
+from __future__ import annotations
+
+import asyncio
+
+import numpy as np
+from fastapi import APIRouter, Response
+from pydantic import BaseModel, Field
+
+from service.deps import AuthDep, StateDep
+from service.state import ApiError, AppState
+
+router = APIRouter(prefix="/v2", tags=["kserve-v2"])
+DTYPES = {"uint8": "UINT8", "float32": "FP32", "int64": "INT64"}
+NUMPY = {v: k for k, v in DTYPES.items()}
+MAX_BATCH = 64
+
+
+class Tensor(BaseModel):
+    name: str
+    shape: list[int]
+    datatype: str
+    data: list = Field(description="row-major, flattened")
+
+
+class InferRequest(BaseModel):
+    id: str | None = None
+    inputs: list[Tensor]
+    outputs: list[dict] | None = Field(None, description="[{'name': ...}]; default all")
+
+
+def _model(state: AppState, name: str):
+    if name not in state.models:
+        loaded = ", ".join(sorted(state.models))
+        raise ApiError(404, "unknown_model", f"unknown model {name!r}; loaded: {loaded}")
+    return state.models[name]
+
+
+@router.get("/health/live")
+def live() -> dict:
+    return {"live": True}
+
+
+@router.get("/health/ready")
+def ready(state: StateDep, response: Response) -> dict:
+    response.status_code = 200 if state.ready else 503
+    return {"ready": state.ready}
+
+
+@router.get("/models/{name}", dependencies=[AuthDep])
+def metadata(name: str, state: StateDep) -> dict:
+    model = _model(state, name)
+    m = model.manifest
+
+    def spec(s: dict) -> dict:
+        shape = [-1 if d == "batch" else d for d in s["shape"]]
+        return {"name": s["name"], "datatype": DTYPES[s["dtype"]], "shape": shape}
+
+    return {"name": name, "versions": [model.version], "platform": "onnxruntime_onnx",
+            "inputs": [spec(s) for s in m["inputs"] if s["name"] in model.inputs],
+            "outputs": [spec(s) for s in m["outputs"]]}  # fmt: skip
+
+
+@router.get("/models/{name}/ready", dependencies=[AuthDep])
+def model_ready(name: str, state: StateDep, response: Response) -> dict:
+    _model(state, name)
+    response.status_code = 200 if state.ready else 503
+    return {"name": name, "ready": state.ready}
+
+
+@router.post("/models/{name}/infer", dependencies=[AuthDep])
+async def infer(name: str, body: InferRequest, state: StateDep) -> dict:
+    model = _model(state, name)
+    specs = {s["name"]: s for s in model.manifest["inputs"]}
+    given = {t.name: t for t in body.inputs}
+    missing = [n for n in model.inputs if n not in given]
+    extra = [n for n in given if n not in model.inputs]
+    if missing or extra:
+        raise ApiError(400, "bad_tensor", f"inputs are {model.inputs}; missing {missing}, unexpected {extra}")
+    feed, batch = {}, None
+    for n in model.inputs:
+        t, spec = given[n], specs[n]
+        if t.datatype != DTYPES[spec["dtype"]]:
+            raise ApiError(400, "bad_tensor", f"{n}: datatype {t.datatype}, expected {DTYPES[spec['dtype']]}")
+        if len(t.shape) != len(spec["shape"]) or list(t.shape[1:]) != spec["shape"][1:]:
+            raise ApiError(400, "bad_tensor", f"{n}: shape {t.shape}, expected {['N', *spec['shape'][1:]]}")
+        batch = t.shape[0] if batch is None else batch
+        if t.shape[0] != batch or not 1 <= batch <= MAX_BATCH:
+            raise ApiError(400, "bad_tensor", f"{n}: batch {t.shape[0]}; one batch in 1..{MAX_BATCH} for all")
+        try:
+            arr = np.asarray(t.data, dtype=NUMPY[t.datatype]).reshape(t.shape)
+        except (ValueError, TypeError, OverflowError):
+            raise ApiError(400, "bad_tensor", f"{n}: data does not fill shape {t.shape}") from None
+        if arr.dtype.kind == "f" and not np.isfinite(arr).all():
+            raise ApiError(400, "bad_tensor", f"{n}: NaN or Inf")
+        feed[n] = arr
+    wanted = [o["name"] for o in body.outputs] if body.outputs else model.outputs
+    unknown = [o for o in wanted if o not in model.outputs]
+    if unknown:
+        raise ApiError(400, "bad_tensor", f"unknown outputs {unknown}; the graph has {model.outputs}")
+    loop = asyncio.get_running_loop()
+    results = await loop.run_in_executor(state.inference, lambda: model.session.run(wanted, feed))
+    outputs = [
+        {"name": n, "shape": list(r.shape), "datatype": DTYPES[str(r.dtype)], "data": r.ravel().tolist()}
+        for n, r in zip(wanted, results, strict=True)
+    ]
+    return {"model_name": name, "model_version": model.version, "id": body.id, "outputs": outputs}

@@ -1,0 +1,37 @@
+"""The serving path needs no torch, and the Dockerfile installs and copies what `make serve` uses
+(no Docker engine here: the image cannot be built, so its recipe is checked against the repo)."""
+
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+from service.settings import Settings
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def test_the_service_imports_without_torch():
+    code = ("import sys; import service.app, service.__main__; "
+            "bad = [m for m in ('torch', 'scipy', 'matplotlib') if m in sys.modules]; "
+            "print(bad); assert not bad")  # fmt: skip
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
+    assert run.returncode == 0, run.stdout + run.stderr
+
+
+def test_dockerfile_matches_make_serve():
+    docker = (ROOT / "Dockerfile").read_text()
+    make = (ROOT / "Makefile").read_text()
+    docker_extras = re.findall(r'pip install "\.\[([a-z,]+)\]"', docker)
+    serve_block = make.split("$(SERVE_STAMP): pyproject.toml", 1)[1].split("\n\n", 1)[0]
+    make_extras = re.findall(r'pip install --quiet -e "\.\[([a-z,]+)\]"', serve_block)
+    assert docker_extras == make_extras == ["serve"]
+    assert "torch" not in docker and "FROM python:3.11-slim" in docker
+    assert re.search(r"^USER (?!root)\w+", docker, re.M) and "HEALTHCHECK" in docker and "/healthz" in docker
+    for package in ("model", "service"):
+        assert re.search(rf"^COPY {package} \./{package}$", docker, re.M), package
+    for name in Settings().models:  # the models `make serve` serves
+        for f in ("manifest.json", "planner.onnx"):
+            assert f"artifacts/{name}/{f}" in docker
+            assert (ROOT / "artifacts" / name / f).is_file(), f"artifacts/{name}/{f} is not in the repo"
+    assert 'CMD ["dima-serve"]' in docker
