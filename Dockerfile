@@ -7,14 +7,12 @@ ENV PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 PIP_NO_CACHE_DIR=1 \
 WORKDIR /app
 COPY pyproject.toml README.md ./
 COPY model ./model
-COPY export ./export
 COPY service ./service
-COPY loadtest ./loadtest
+# (export/ and loadtest/ stay out: the image serves, it does not export or load-test)
 RUN pip install ".[serve]" && useradd --create-home --uid 10001 dima
 
 # the served models: manifest.json and planner.onnx of each (checkpoints stay out of the image)
 COPY artifacts/tiny/manifest.json artifacts/tiny/planner.onnx ./artifacts/tiny/
-COPY artifacts/base/manifest.json artifacts/base/planner.onnx ./artifacts/base/
 
 USER dima
 EXPOSE 8000

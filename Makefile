@@ -34,7 +34,7 @@ $(SERVE_STAMP): pyproject.toml
 	touch $@
 
 serve: $(SERVE_STAMP)
-	$(VENV)/bin/dima-serve --model_dir artifacts --models '["tiny","base"]' --port 8000
+	$(VENV)/bin/dima-serve --model_dir artifacts --models '["tiny"]' --port 8000
 
 data: $(STAMP)
 	$(PY) -m model.world generate --split train --out data/world
@@ -54,7 +54,7 @@ train-tiny: $(STAMP)
 	$(PY) -m model.train --config tiny --data $(DATA) --out $(RUNS)/tiny --steps 4000 --lr 5e-4 --workers 1 $(RESUME)
 
 train-base: $(STAMP)
-	$(PY) -m model.train --config base --data $(DATA) --out $(RUNS)/base --steps 3000 --lr 5e-4 --workers 1 $(RESUME)
+	$(PY) -m model.train --config base --data $(DATA) --out $(RUNS)/base --steps 4000 --lr 5e-4 --workers 1 $(RESUME)
 
 train-ad_mlp: $(STAMP)
 	$(PY) -m model.train --config ad_mlp --data $(DATA) --out $(RUNS)/ad_mlp --steps 4000 --batch-size 64 \

@@ -22,12 +22,15 @@ from tqdm import tqdm
 from model.admlp import ADMLP
 from model.checkpoint import load_model
 from model.metrics import PROTOCOLS, agent_boxes_future, constant_velocity, metric_table, planning_metrics
+from model.perception_metrics import PerceptionMeter
 from model.planner import Planner
 from model.world.classes import TAGS
 from model.world.reader import WorldReader
 
 LABEL_KEYS = ("ego_history", "ego_status", "command", "ego2img", "ego_future", "ego_future_mask",
-              "agent_boxes", "agent_future", "agent_future_mask", "agent_mask")  # fmt: skip
+              "agent_boxes", "agent_cls", "agent_future", "agent_future_mask", "agent_mask",
+              "map_points", "map_cls", "map_mask")  # fmt: skip
+PERCEPTION_KEYS = ("agent_logits", "agent_boxes", "agent_vel", "agent_future", "map_logits", "map_points")
 CV = "constant velocity"
 
 
@@ -50,9 +53,15 @@ def scene_chains(reader: WorldReader) -> list[list[int]]:
 
 @torch.no_grad()
 def predict_planner(
-    model: Planner, reader: WorldReader, labels: dict, batch_size: int = 16, blank: bool = False
+    model: Planner,
+    reader: WorldReader,
+    labels: dict,
+    batch_size: int = 16,
+    blank: bool = False,
+    meter: PerceptionMeter | None = None,
 ) -> np.ndarray:
-    """Stream every scene through the planner, ``batch_size`` scenes at a time -> [N, 6, 2]."""
+    """Stream every scene through the planner, ``batch_size`` scenes at a time -> [N, 6, 2];
+    ``meter`` (optional) scores the perception heads on the way."""
     model.eval()
     pred = np.zeros((len(reader), 6, 2), np.float32)
     chains = scene_chains(reader)
@@ -78,6 +87,10 @@ def predict_planner(
                 has_prev,
             )
             pred[idx] = out["trajectory"].numpy()
+            if meter is not None:
+                heads = {k: out[k].numpy() for k in PERCEPTION_KEYS}
+                for k, i in enumerate(idx):
+                    meter.add({n: v[k] for n, v in heads.items()}, {n: v[i] for n, v in labels.items()})
             for k, g in enumerate(live):
                 state[g] = out["bev_state"][k]
             bar.update(len(idx))
@@ -172,14 +185,19 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{args.ad_mlp} is not an AD-MLP checkpoint", file=sys.stderr)
             return 2
         predictions["AD-MLP"] = predict_ad_mlp(baseline, labels)
-    predictions[name] = predict_planner(model, reader, labels, args.batch_size, args.blank_cameras)
+    meter = PerceptionMeter()
+    predictions[name] = predict_planner(model, reader, labels, args.batch_size, args.blank_cameras, meter)
     results = evaluate(predictions, labels, subsets(reader, args.split))
+    perception = meter.summary()
     report = {
         "model": model.cfg.name, "checkpoint": str(args.checkpoint), "step": state.get("step"),
         "split": args.split, "blank_cameras": args.blank_cameras, "image_size": list(reader.image_size),
-        "results": results,
+        "results": results, "perception": perception,
     }  # fmt: skip
     text = markdown(results, f"{name}, {args.split} split, step {state.get('step')}")
+    text += ("\nPerception heads (score >= 0.3): agents precision {agent_precision:.2f}, recall "
+             "{agent_recall:.2f} (within 2 m, same class); map Chamfer {map_chamfer_m:.2f} m, recall "
+             "{map_recall:.2f} (within 1.5 m)\n").format(**perception)  # fmt: skip
     print(text)
     if args.markdown:
         Path(args.markdown).write_text(text)

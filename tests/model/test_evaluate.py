@@ -55,6 +55,7 @@ def test_cli_writes_tables_for_every_subset_and_method(small_world, checkpoints,
     assert main(args) == 0
     report = json.loads(out.read_text())
     assert report["model"] == "tiny" and not report["blank_cameras"]
+    assert {"agent_precision", "agent_recall", "map_chamfer_m", "map_recall"} <= set(report["perception"])
     reader = WorldReader(small_world, "val")
     results = report["results"]
     assert results["val"]["samples"] == len(reader)

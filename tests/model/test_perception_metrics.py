@@ -1,0 +1,49 @@
+"""The perception meter: a perfect prediction scores 1 and 0 m, a displaced one does not."""
+
+import numpy as np
+
+from model.perception_metrics import PerceptionMeter
+
+BIG = 20.0
+
+
+def frame():
+    kerb = np.stack([np.linspace(-20, 20, 20), np.full(20, 3.0)], -1)
+    labels = {
+        "agent_mask": np.array([True, True, False]),
+        "agent_boxes": np.array([[5, 1, 0, 4, 2, 1.5, 0], [-8, -3, 0, 0.6, 0.6, 1.7, 1], [0] * 7], float),
+        "agent_cls": np.array([0, 3, 0]),
+        "map_mask": np.array([True, False]),
+        "map_points": np.stack([kerb, np.zeros((20, 2))]),
+        "map_cls": np.array([2, 0]),
+    }
+    out = {
+        "agent_logits": np.full((3, 6), -BIG), "agent_boxes": np.zeros((3, 8)), "agent_vel": np.zeros((3, 2)),
+        "agent_future": np.zeros((3, 6, 2)), "map_logits": np.full((2, 3), -BIG),
+        "map_points": labels["map_points"].copy(),
+    }  # fmt: skip
+    for q, (box, cls) in enumerate(zip(labels["agent_boxes"][:2], labels["agent_cls"][:2], strict=True)):
+        out["agent_logits"][q, cls] = BIG
+        out["agent_boxes"][q, :2] = box[:2]
+        out["agent_boxes"][q, 3:6] = np.log(box[3:6])
+        out["agent_boxes"][q, 7] = 1.0
+    out["map_logits"][0, 2] = BIG
+    return out, labels
+
+
+def test_perfect_and_displaced():
+    out, labels = frame()
+    meter = PerceptionMeter()
+    meter.add(out, labels)
+    s = meter.summary()
+    assert s["agent_precision"] == s["agent_recall"] == 1.0 and s["agents"] == 2
+    assert s["map_chamfer_m"] < 1e-9 and s["map_recall"] == 1.0
+
+    out["agent_boxes"][0, :2] += 3.0  # beyond 2 m
+    out["agent_logits"][1] = -BIG  # missed
+    out["map_points"][0, :, 1] += 1.0
+    meter = PerceptionMeter()
+    meter.add(out, labels)
+    s = meter.summary()
+    assert s["agent_precision"] == 0.0 and s["agent_recall"] == 0.0 and s["agent_detections"] == 1
+    assert abs(s["map_chamfer_m"] - 1.0) < 0.05 and s["map_recall"] == 1.0
