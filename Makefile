@@ -50,8 +50,10 @@ bench-world: $(STAMP)
 DATA ?= data/world
 RUNS ?= runs
 RESUME ?=
+# Tiny as shipped: one cosine cycle of 4000 steps, then a warm restart into a second cycle to 8000.
 train-tiny: $(STAMP)
 	$(PY) -m model.train --config tiny --data $(DATA) --out $(RUNS)/tiny --steps 4000 --lr 5e-4 --workers 1 $(RESUME)
+	$(PY) -m model.train --config tiny --data $(DATA) --out $(RUNS)/tiny --steps 8000 --lr 5e-4 --workers 1 --resume
 
 train-base: $(STAMP)
 	$(PY) -m model.train --config base --data $(DATA) --out $(RUNS)/base --steps 4000 --lr 5e-4 --workers 1 $(RESUME)
@@ -69,7 +71,7 @@ ship-%: $(STAMP)
 		--ad-mlp artifacts/ad_mlp/checkpoint.pt --json artifacts/$*/eval.json --markdown artifacts/$*/eval.md
 	$(PY) -m model.evaluate --checkpoint artifacts/$*/checkpoint.pt --data $(DATA) --blank-cameras \
 		--json artifacts/$*/eval_blank.json --markdown artifacts/$*/eval_blank.md
-	$(PY) -m model.visualize --checkpoint artifacts/$*/checkpoint.pt --data $(DATA) --index 1234 \
+	$(PY) -m model.visualize --checkpoint artifacts/$*/checkpoint.pt --data $(DATA) --index 74 \
 		--out artifacts/$*/plan.png
 
 results: $(STAMP)

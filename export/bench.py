@@ -49,7 +49,7 @@ def matmul_peak(threads: int, n: int = 1024) -> float:
 
 
 def flops(graph: PlanGraph, inputs: dict) -> int:
-    with FlopCounterMode(display=False) as counter, torch.no_grad():
+    with FlopCounterMode(display=False) as counter:  # with autograd on: its module tracker needs it
         graph(**inputs)
     return counter.get_total_flops()
 

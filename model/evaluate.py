@@ -175,7 +175,6 @@ def main(argv: list[str] | None = None) -> int:
     if not isinstance(model, Planner):
         print(f"{args.checkpoint} is not a planner (pass AD-MLP as --ad-mlp)", file=sys.stderr)
         return 2
-    torch.set_grad_enabled(False)
     labels = load_labels(reader)
     name = model.cfg.name + (" (blank cameras)" if args.blank_cameras else "")
     predictions = {CV: constant_velocity(labels["ego_history"], labels["ego_status"])}

@@ -22,8 +22,9 @@ _UNTIMED = {"/metrics", "/healthz", "/readyz", "/v2/health/live", "/v2/health/re
 
 
 class BodyLimit:
-    """Pure ASGI middleware: a body over ``limit`` bytes gets 413 before it is all read, whether
-    or not the client declared its length."""
+    """Pure ASGI middleware: a body over ``limit`` bytes gets 413 before the app sees it, whether
+    or not the client declared its length. The body is read up front (at most ``limit`` bytes
+    held) and replayed to the app, so nothing downstream handles an oversized stream."""
 
     def __init__(self, app, limit: int):
         self.app, self.limit = app, limit
@@ -34,30 +35,31 @@ class BodyLimit:
         declared = dict(scope.get("headers") or []).get(b"content-length")
         if declared is not None and declared.isdigit() and int(declared) > self.limit:
             return await self._refuse(scope, send)
-        seen = 0
-
-        async def limited():
-            nonlocal seen
+        chunks, size, more = [], 0, True
+        while more:
             message = await receive()
-            if message["type"] == "http.request":
-                seen += len(message.get("body", b""))
-                if seen > self.limit:
-                    raise _TooLarge
-            return message
+            if message["type"] != "http.request":  # the client went away
+                return
+            chunks.append(message.get("body", b""))
+            size += len(chunks[-1])
+            more = message.get("more_body", False)
+            if size > self.limit:
+                return await self._refuse(scope, send)
+        body, replayed = b"".join(chunks), False
 
-        try:
-            await self.app(scope, limited, send)
-        except _TooLarge:
-            await self._refuse(scope, send)
+        async def replay():
+            nonlocal replayed
+            if not replayed:
+                replayed = True
+                return {"type": "http.request", "body": body, "more_body": False}
+            return await receive()  # after the body: wait for a disconnect, as the server would
+
+        await self.app(scope, replay, send)
 
     async def _refuse(self, scope, send):
         mb = self.limit / 2**20
-        body = JSONResponse({"detail": f"body over {mb:.0f} MiB", "reason": "too_large"}, status_code=413)
+        body = JSONResponse({"detail": f"body over {mb:.3g} MiB", "reason": "too_large"}, status_code=413)
         await body(scope, None, send)
-
-
-class _TooLarge(Exception):
-    pass
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:

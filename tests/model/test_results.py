@@ -31,3 +31,8 @@ def test_tables_are_generated_and_checked(small_world, checkpoints, tmp_path, ca
     readme.write_text("no markers")
     assert main([*args, "--check", str(readme)]) == 2
     capsys.readouterr()
+
+
+def test_readme_tables_match_the_shipped_evaluations(capsys):
+    assert main(["--artifacts", str(ROOT / "artifacts"), "--check", str(ROOT / "README.md")]) == 0
+    capsys.readouterr()

@@ -136,7 +136,7 @@ def test_health_models_and_metrics(server, scene_jpegs):
 
 def test_api_key_and_body_limit(model_repo, scene_jpegs):
     frame = scene_jpegs[0]
-    limit_mb = 1.5 * sum(len(d) for d in frame.values()) / 2**20  # one frame fits, four front views do not
+    limit_mb = 1.5 * sum(len(d) for d in frame.values()) / 2**20  # one frame fits, twelve front views do not
     settings = Settings(model_dir=model_repo, models=["tiny"], ort_threads=1, api_key="s3cret",
                         max_body_mb=limit_mb, warmup_runs=0)  # fmt: skip
     with Server(settings) as s:
@@ -148,7 +148,7 @@ def test_api_key_and_body_limit(model_repo, scene_jpegs):
         r = post(s, small, headers={"Authorization": "Bearer nope"})
         assert r.status_code == 401 and r.json()["reason"] == "wrong_api_key"
         assert httpx.get(f"{s.url}/v1/models", headers={"Authorization": "Bearer s3cret"}).status_code == 200
-        big = {**frame, "CAM_FRONT": frame["CAM_FRONT"] * 4}
+        big = {**frame, "CAM_FRONT": frame["CAM_FRONT"] * 12}
         r = post(s, big, headers={"Authorization": "Bearer s3cret"})
         assert r.status_code == 413 and r.json()["reason"] == "too_large"
         # chunked upload without a length is cut off too

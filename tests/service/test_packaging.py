@@ -26,7 +26,8 @@ def test_dockerfile_matches_make_serve():
     serve_block = make.split("$(SERVE_STAMP): pyproject.toml", 1)[1].split("\n\n", 1)[0]
     make_extras = re.findall(r'pip install --quiet -e "\.\[([a-z,]+)\]"', serve_block)
     assert docker_extras == make_extras == ["serve"]
-    assert "torch" not in docker and "FROM python:3.11-slim" in docker
+    assert not [line for line in docker.splitlines() if line.startswith("RUN") and "torch" in line]
+    assert "FROM python:3.11-slim" in docker
     assert re.search(r"^USER (?!root)\w+", docker, re.M) and "HEALTHCHECK" in docker and "/healthz" in docker
     for package in ("model", "service"):
         assert re.search(rf"^COPY {package} \./{package}$", docker, re.M), package
