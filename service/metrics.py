@@ -30,18 +30,25 @@ class FrameRate:
         self._lock = threading.Lock()
 
     def add(self, model: str, mode: str, frames: int) -> None:
+        now = self.clock()
         with self._lock:
-            self._events.setdefault((model, mode), deque()).append((self.clock(), frames))
+            events = self._events.setdefault((model, mode), deque())
+            events.append((now, frames))
+            _drop_older(events, now)  # bounded even when nobody scrapes
 
     def rates(self) -> dict[tuple[str, str], float]:
         now = self.clock()
         with self._lock:
             out = {}
             for key, events in self._events.items():
-                while events and events[0][0] < now - FPS_WINDOW_S:
-                    events.popleft()
+                _drop_older(events, now)
                 out[key] = sum(n for _, n in events) / FPS_WINDOW_S
             return out
+
+
+def _drop_older(events: deque[tuple[float, int]], now: float) -> None:
+    while events and events[0][0] < now - FPS_WINDOW_S:
+        events.popleft()
 
 
 class _ScrapeTime:

@@ -4,6 +4,7 @@ BEV, queue for a batch, keep the new BEV, and shape the response."""
 from __future__ import annotations
 
 import asyncio
+import functools
 import time
 
 import numpy as np
@@ -35,6 +36,14 @@ def check_cameras(names: list[str]) -> None:
         raise ApiError(422, "missing_camera", f"missing camera(s): {', '.join(missing)}")
 
 
+@functools.lru_cache(maxsize=16)
+def rig_ego2img(h: int, w: int) -> np.ndarray:
+    """The default rig's ego2img at a frame size, built once per size (not per request)."""
+    e2i = CameraRig.build(h, w).ego2img
+    e2i.flags.writeable = False  # shared between requests: scale_ego2img copies it
+    return e2i
+
+
 def decode_frames(
     model: ServedModel, frames: dict[str, bytes], meta: PlanMeta
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -50,9 +59,7 @@ def decode_frames(
     if len(set(sizes)) != 1:
         raise ApiError(422, "mixed_sizes", f"all cameras must send one image size, got {sorted(set(sizes))}")
     src_hw = sizes[0]
-    e2i = (
-        np.asarray(meta.ego2img, np.float32) if meta.ego2img is not None else CameraRig.build(*src_hw).ego2img
-    )
+    e2i = np.asarray(meta.ego2img, np.float32) if meta.ego2img is not None else rig_ego2img(*src_hw)
     return np.stack(images), scale_ego2img(e2i, src_hw, model.image_size)
 
 

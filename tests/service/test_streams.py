@@ -41,3 +41,15 @@ def test_stores_a_copy():
     s.put("tiny", "x", bev)
     bev[:] = 9
     assert s.get("tiny", "x").sum() == 0
+
+
+def test_frame_rate_window_stays_bounded_without_scrapes():
+    from service.metrics import FPS_WINDOW_S, FrameRate
+
+    clock = Clock()
+    fps = FrameRate(clock)
+    for k in range(1000):
+        clock.t = k * 0.1
+        fps.add("tiny", "vision", 1)
+    assert len(fps._events[("tiny", "vision")]) <= FPS_WINDOW_S / 0.1 + 1
+    assert abs(fps.rates()[("tiny", "vision")] - 10.0) < 0.2
