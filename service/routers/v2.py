@@ -1,37 +1,21 @@
-"""KServe V2 / Open Inference Protocol (JSON tensors), so standard clients (tritonclient's HTTP
-client, KServe's) can call the planner graphs directly: raw tensors in, raw tensors out, no
-frame decoding. Inference still runs in the inference executor, never on the event loop.
-The binary tensor extension is not implemented.
+"""KServe V2 / Open Inference Protocol, so standard clients (``tritonclient.http``, KServe's)
+call the planner graphs directly: raw tensors in, raw tensors out, no frame decoding. JSON
+tensors and Triton's binary tensor extension (``service.tensors``). Inference still runs in the
+inference executor, never on the event loop.
 """
 
 from __future__ import annotations
 
 import asyncio
 
-import numpy as np
-from fastapi import APIRouter, Response
-from pydantic import BaseModel, Field
+from fastapi import APIRouter, Request, Response
 
-from service.deps import AuthDep, StateDep
+from service.deps import AuthDep, ReadyDep, StateDep
 from service.state import ApiError, AppState
+from service.tensors import DTYPES, HEADER, encode_response, parse_request, to_array
 
 router = APIRouter(prefix="/v2", tags=["kserve-v2"])
-DTYPES = {"uint8": "UINT8", "float32": "FP32", "int64": "INT64"}
-NUMPY = {v: k for k, v in DTYPES.items()}
 MAX_BATCH = 64
-
-
-class Tensor(BaseModel):
-    name: str
-    shape: list[int]
-    datatype: str
-    data: list = Field(description="row-major, flattened")
-
-
-class InferRequest(BaseModel):
-    id: str | None = None
-    inputs: list[Tensor]
-    outputs: list[dict] | None = Field(None, description="[{'name': ...}]; default all")
 
 
 def _model(state: AppState, name: str):
@@ -74,10 +58,11 @@ def model_ready(name: str, state: StateDep, response: Response) -> dict:
 
 
 @router.post("/models/{name}/infer", dependencies=[AuthDep])
-async def infer(name: str, body: InferRequest, state: StateDep) -> dict:
+async def infer(name: str, request: Request, state: ReadyDep) -> Response:
     model = _model(state, name)
+    req, blobs = parse_request(await request.body(), request.headers.get(HEADER))
     specs = {s["name"]: s for s in model.manifest["inputs"]}
-    given = {t.name: t for t in body.inputs}
+    given = {t.name: t for t in req.inputs}
     missing = [n for n in model.inputs if n not in given]
     extra = [n for n in given if n not in model.inputs]
     if missing or extra:
@@ -92,21 +77,16 @@ async def infer(name: str, body: InferRequest, state: StateDep) -> dict:
         batch = t.shape[0] if batch is None else batch
         if t.shape[0] != batch or not 1 <= batch <= MAX_BATCH:
             raise ApiError(400, "bad_tensor", f"{n}: batch {t.shape[0]}; one batch in 1..{MAX_BATCH} for all")
-        try:
-            arr = np.asarray(t.data, dtype=NUMPY[t.datatype]).reshape(t.shape)
-        except (ValueError, TypeError, OverflowError):
-            raise ApiError(400, "bad_tensor", f"{n}: data does not fill shape {t.shape}") from None
-        if arr.dtype.kind == "f" and not np.isfinite(arr).all():
-            raise ApiError(400, "bad_tensor", f"{n}: NaN or Inf")
-        feed[n] = arr
-    wanted = [o["name"] for o in body.outputs] if body.outputs else model.outputs
+        feed[n] = to_array(t, blobs.get(n))
+    wanted = [o.name for o in req.outputs] if req.outputs else model.outputs
     unknown = [o for o in wanted if o not in model.outputs]
     if unknown:
         raise ApiError(400, "bad_tensor", f"unknown outputs {unknown}; the graph has {model.outputs}")
+    everything = bool(req.parameters.get("binary_data_output"))  # tritonclient's default
+    asked = {o.name: o.parameters.get("binary_data", everything) for o in req.outputs or []}
+    binary = {n for n in wanted if asked.get(n, everything)}
     loop = asyncio.get_running_loop()
     results = await loop.run_in_executor(state.inference, lambda: model.session.run(wanted, feed))
-    outputs = [
-        {"name": n, "shape": list(r.shape), "datatype": DTYPES[str(r.dtype)], "data": r.ravel().tolist()}
-        for n, r in zip(wanted, results, strict=True)
-    ]
-    return {"model_name": name, "model_version": model.version, "id": body.id, "outputs": outputs}
+    head = {"model_name": name, "model_version": model.version, "id": req.id}
+    content, headers = encode_response(head, dict(zip(wanted, results, strict=True)), binary)
+    return Response(content, headers=headers)

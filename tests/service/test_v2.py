@@ -57,3 +57,53 @@ def test_infer_refuses_bad_tensors(server):
     r = httpx.post(f"{server.url}/v2/models/tiny/infer", content=json.dumps({"inputs": inputs}),  # NaN token
                    headers={"content-type": "application/json"}, timeout=30)  # fmt: skip
     assert r.status_code == 400 and "NaN" in r.json()["detail"]
+
+
+def _triton_inputs(http, batch=2):
+    arrays = {t["name"]: np.asarray(t["data"]).reshape(t["shape"]) for t in _inputs(batch)}
+    dtypes = {"images": np.uint8, "ego2img": np.float32, "command": np.int64, "prev_bev": np.float32,
+              "has_prev": np.float32}  # fmt: skip
+    inputs = []
+    for name, arr in arrays.items():
+        arr = arr.astype(dtypes[name])
+        t = http.InferInput(name, list(arr.shape), http.np_to_triton_dtype(arr.dtype))
+        inputs.append((t, arr))
+    return inputs
+
+
+def test_tritonclient_binary_and_json_agree(server):
+    """The standard client, as a user would call it: binary tensors (its default) and JSON."""
+    import tritonclient.http as http
+
+    client = http.InferenceServerClient(server.url.removeprefix("http://"))
+    assert client.is_server_live() and client.is_server_ready() and client.is_model_ready("tiny")
+    assert client.get_model_metadata("tiny")["platform"] == "onnxruntime_onnx"
+    results = {}
+    for binary in (True, False):
+        inputs = _triton_inputs(http)
+        for t, arr in inputs:
+            t.set_data_from_numpy(arr, binary_data=binary)
+        outputs = [http.InferRequestedOutput("trajectory", binary_data=binary)]
+        results[binary] = client.infer("tiny", [t for t, _ in inputs], outputs=outputs).as_numpy("trajectory")
+    assert results[True].shape == (2, 6, 2) and results[True].dtype == np.float32
+    np.testing.assert_allclose(results[True], results[False], atol=1e-6)
+    every = client.infer("tiny", _bound(http))  # no outputs named: all of them, binary
+    assert every.as_numpy("bev").shape == (2, 128, 20, 10)
+    np.testing.assert_allclose(every.as_numpy("trajectory"), results[True], atol=1e-6)
+
+
+def _bound(http):
+    inputs = _triton_inputs(http)
+    for t, arr in inputs:
+        t.set_data_from_numpy(arr)
+    return [t for t, _ in inputs]
+
+
+def test_binary_request_that_does_not_add_up_is_refused(server):
+    head = json.dumps({"inputs": [{"name": "has_prev", "shape": [1], "datatype": "FP32",
+                                   "parameters": {"binary_data_size": 4}}]}).encode()  # fmt: skip
+    for length, body in ((str(len(head)), head + b"\0\0"), ("999999", head), ("x", head)):
+        r = httpx.post(f"{server.url}/v2/models/tiny/infer", content=body, timeout=30,
+                       headers={"Inference-Header-Content-Length": length})  # fmt: skip
+        assert r.status_code == 400 and r.json()["reason"] == "bad_tensor", r.text
+    assert httpx.get(f"{server.url}/v2/health/ready").status_code == 200
