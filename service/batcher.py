@@ -1,10 +1,13 @@
 """Micro-batching: concurrent requests for one model share one ONNX Runtime call.
 
-The first request of a batch waits at most ``max_delay_s`` for company, up to ``max_batch``;
-the batch then runs in the inference executor (never on the event loop) while the next one
-gathers. The queue is bounded: a full queue refuses at once (``QueueFull`` -> 503 with
-Retry-After) instead of letting latency grow without bound, and a request whose deadline
-passed while it queued is answered (``DeadlineExceeded`` -> 504) without being run.
+The first request of a batch waits at most ``max_delay_s`` for company, up to ``max_batch``.
+With 0, the default, it takes only what is queued: an idle service adds no wait, and under load
+the requests that arrived while the previous batch ran make the next batch. The batch runs in
+the inference executor (never on the event loop) while the next one gathers.
+
+The queue is bounded: a full queue refuses at once (``QueueFull`` -> 503 with Retry-After)
+instead of letting latency grow without bound, and a request whose deadline passed while it
+queued is answered (``DeadlineExceeded`` -> 504) without being run.
 """
 
 from __future__ import annotations
@@ -83,6 +86,7 @@ class MicroBatcher:
         try:
             return await asyncio.wait_for(asyncio.shield(job.future), timeout_s)
         except TimeoutError:
+            job.future.cancel()  # the batch loop skips it, and no result is left unretrieved
             raise DeadlineExceeded from None
 
     async def _loop(self) -> None:

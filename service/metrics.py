@@ -52,10 +52,12 @@ def _drop_older(events: deque[tuple[float, int]], now: float) -> None:
 
 
 class _ScrapeTime:
-    """A collector evaluated at each scrape: FPS gauge and live stream states."""
+    """A collector evaluated at each scrape: FPS gauge, live stream states, queue depths."""
 
-    def __init__(self, fps: FrameRate, stream_counts: Callable[[], dict[str, int]], models: list[str]):
+    def __init__(self, fps: FrameRate, stream_counts: Callable[[], dict[str, int]], models: list[str],
+                 queue_depths: Callable[[], dict[str, int]]):  # fmt: skip
         self.fps, self.stream_counts, self.models = fps, stream_counts, models
+        self.queue_depths = queue_depths
 
     def collect(self):
         g = GaugeMetricFamily("dima_frames_per_second", "Frames planned per second over the last "
@@ -68,10 +70,19 @@ class _ScrapeTime:
         for model in self.models:
             s.add_metric([model], counts.get(model, 0))
         yield s
+        q = GaugeMetricFamily("dima_queue_depth", "Requests waiting for a batch", labels=["model"])
+        for model, depth in sorted(self.queue_depths().items()):
+            q.add_metric([model], depth)
+        yield q
 
 
 class ServiceMetrics:
-    def __init__(self, stream_counts: Callable[[], dict[str, int]], models: list[str]):
+    def __init__(
+        self,
+        stream_counts: Callable[[], dict[str, int]],
+        models: list[str],
+        queue_depths: Callable[[], dict[str, int]] = dict,
+    ):
         r = self.registry = CollectorRegistry()
         self.request = Histogram(
             "dima_request_duration_seconds",
@@ -115,8 +126,11 @@ class ServiceMetrics:
         )
         self.model_info = Gauge("dima_model_info", "Loaded models (value 1)", ["model", "version", "sha256"],
                                 registry=r)  # fmt: skip
+        self.ready = Gauge("dima_ready", "1 once every configured model is loaded and warmed", registry=r)
+        self.queue_capacity = Gauge("dima_queue_capacity", "Requests a model queues before 503", ["model"],
+                                    registry=r)  # fmt: skip
         self.fps = FrameRate()
-        r.register(_ScrapeTime(self.fps, stream_counts, models))
+        r.register(_ScrapeTime(self.fps, stream_counts, models, queue_depths))
 
     def planned(self, model: str, mode: str, frames: int = 1) -> None:
         self.frames.labels(model, mode).inc(frames)

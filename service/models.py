@@ -88,11 +88,15 @@ class ServedModel:
             self.run([frame])
 
 
-def load_models(model_dir: Path, names: list[str], threads: int) -> dict[str, ServedModel]:
-    models = {}
-    for name in names:
-        folder = Path(model_dir) / name
-        if not folder.is_dir():
-            raise ModelLoadError(f"no model folder {folder} (see DIMA_MODEL_DIR, DIMA_MODELS)")
-        models[name] = ServedModel(folder, threads)
-    return models
+def load_model(model_dir: Path, name: str, threads: int) -> ServedModel:
+    """One model from the repository; any failure (missing, tampered, unreadable graph) is a
+    ModelLoadError that says which file and why."""
+    folder = Path(model_dir) / name
+    if not folder.is_dir():
+        raise ModelLoadError(f"no model folder {folder} (see DIMA_MODEL_DIR, DIMA_MODELS)")
+    try:
+        return ServedModel(folder, threads)
+    except ModelLoadError:
+        raise
+    except Exception as err:  # onnxruntime's own errors (a corrupt graph) and bad manifests
+        raise ModelLoadError(f"{folder}: {type(err).__name__}: {err}") from err

@@ -81,13 +81,15 @@ async def plan(
     status = None if meta.ego_status is None else np.asarray(meta.ego_status, np.float32)
     item = PlanInput(images, ego2img, meta.command_index, status, prev)
     remaining = state.settings.deadline_ms / 1e3 - (time.perf_counter() - t0)
+    if remaining <= 0:  # spent decoding: queueing it would only waste a batch slot
+        raise ApiError(504, "deadline", f"no plan within {state.settings.deadline_ms:g} ms")
     try:
-        out, info = await state.batchers[model_name].submit(item, max(remaining, 0.0))
+        out, info = await state.batchers[model_name].submit(item, remaining)
     except QueueFull:
         raise ApiError(503, "queue_full", f"model {model_name} is at capacity; retry shortly",
                        headers={"Retry-After": "1"}) from None  # fmt: skip
     except DeadlineExceeded:
-        raise ApiError(504, "deadline", f"no plan within {state.settings.deadline_ms:.0f} ms") from None
+        raise ApiError(504, "deadline", f"no plan within {state.settings.deadline_ms:g} ms") from None
     if meta.stream_id and model.temporal:
         state.streams.put(model_name, meta.stream_id, out["bev"])
     state.metrics.queue.labels(model_name, "vision").observe(info.queue_s)

@@ -22,7 +22,11 @@ class Settings(BaseSettings):
     port: int = Field(8000, ge=0, le=65535, description="bind port (0: any free port)")
     ort_threads: int = Field(2, ge=1, le=64, description="ONNX Runtime intra-op threads per session")
     max_batch: int = Field(8, ge=1, le=64, description="largest micro-batch")
-    max_batch_delay_ms: float = Field(2.0, ge=0, le=100, description="how long a batch waits for company")
+    max_batch_delay_ms: float = Field(
+        0.0, ge=0, le=100,
+        description="how long a batch waits for company; 0 takes what is queued, and batches still "
+        "form under load from the requests that arrive while the previous batch runs",
+    )  # fmt: skip
     queue_size: int = Field(64, ge=1, le=10_000, description="requests queued per model before 503")
     deadline_ms: float = Field(2000.0, gt=0, description="a request not answered by then gets 504")
     max_body_mb: float = Field(32.0, gt=0, description="larger request bodies get 413")

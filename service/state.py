@@ -7,14 +7,17 @@ Created in the lifespan (``start``) and torn down after it; routers reach it thr
 from __future__ import annotations
 
 import asyncio
+import logging
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 from service.batcher import MicroBatcher
 from service.metrics import ServiceMetrics
-from service.models import ServedModel, load_models
+from service.models import ModelLoadError, ServedModel, load_model
 from service.settings import Settings
 from service.streams import StreamStates
+
+log = logging.getLogger("dima.service")
 
 
 class ApiError(Exception):
@@ -35,24 +38,36 @@ class AppState:
     inference: ThreadPoolExecutor | None = None
     decoding: ThreadPoolExecutor | None = None
     ready: bool = False
+    load_errors: dict[str, str] = field(default_factory=dict)  # model -> why it did not load
 
     async def start(self) -> None:
         s = self.settings
         self.streams = StreamStates(s.max_streams, s.stream_ttl_s)
-        self.metrics = ServiceMetrics(self.streams.counts, s.models)
+        self.metrics = ServiceMetrics(self.streams.counts, s.models, self._queue_depths)
         loop = asyncio.get_running_loop()
-        self.models = await loop.run_in_executor(None, load_models, s.model_dir, s.models, s.ort_threads)
+        for name in s.models:
+            try:
+                model = await loop.run_in_executor(None, load_model, s.model_dir, name, s.ort_threads)
+                self.models[name] = model
+            except ModelLoadError as err:  # keep serving probes and metrics; never turn ready
+                self.load_errors[name] = str(err)
+                log.error("model %s did not load, /readyz stays false: %s", name, err)
         # one inference thread per session: each runs its batches back to back with ort_threads cores
-        self.inference = ThreadPoolExecutor(len(self.models), thread_name_prefix="inference")
+        self.inference = ThreadPoolExecutor(max(1, len(self.models)), thread_name_prefix="inference")
         self.decoding = ThreadPoolExecutor(2, thread_name_prefix="decode")
         for name, model in self.models.items():
             self.metrics.model_info.labels(name, model.version, model.sha256).set(1)
+            self.metrics.queue_capacity.labels(name).set(s.queue_size)
             batcher = MicroBatcher(model.run, self.inference, s.max_batch, s.max_batch_delay_ms / 1e3,
                                    s.queue_size, on_batch=self._batch_observer(name))  # fmt: skip
             batcher.start()
             self.batchers[name] = batcher
             await loop.run_in_executor(self.inference, model.warmup, s.warmup_runs)
-        self.ready = True
+        self.ready = not self.load_errors
+        self.metrics.ready.set(float(self.ready))
+
+    def _queue_depths(self) -> dict[str, int]:
+        return {name: b.depth for name, b in self.batchers.items()}
 
     def _batch_observer(self, name: str):
         def observe(size: int, seconds: float) -> None:
@@ -62,6 +77,8 @@ class AppState:
 
     async def stop(self) -> None:
         self.ready = False
+        if self.metrics is not None:
+            self.metrics.ready.set(0.0)
         for batcher in self.batchers.values():
             await batcher.stop()
         for pool in (self.inference, self.decoding):

@@ -17,7 +17,10 @@ def healthz() -> dict:
 def readyz(state: StateDep, response: Response) -> dict:
     if not state.ready:
         response.status_code = 503
-    return {"ready": state.ready, "models": sorted(state.models)}
+    body = {"ready": state.ready, "models": sorted(state.models)}
+    if state.load_errors:
+        body["errors"] = state.load_errors
+    return body
 
 
 @router.get("/metrics", summary="Prometheus metrics", include_in_schema=False)
