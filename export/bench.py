@@ -1,11 +1,13 @@
 """PyTorch eager vs ONNX Runtime, per planner size and batch: ``python -m export.bench
-[--models artifacts/tiny artifacts/base] [--batch 1 8] [--runs 50] [--threads 2]``.
+[--models artifacts/tiny artifacts/base] [--batch 1 8] [--runs 50] [--threads 2] [--opt-levels]``.
 
 For each model folder (its ``planner.onnx``; without folders, freshly initialised Tiny and Base
 exported on the fly) and batch size: median and p90 latency over ``--runs`` runs after a
 warm-up, the eager/ORT ratio, and the achieved GFLOP/s (FLOPs counted by PyTorch's
 FlopCounterMode) beside this machine's measured float32 matmul peak at the same thread count.
-Run it alone: anything else on a two-core machine skews the figures.
+``--opt-levels`` also times batch 1 at each of ONNX Runtime's graph optimisation levels, applied
+offline to a fresh export as ``python -m export --opt-level`` does: how the shipped level is
+chosen. Run it alone: anything else on a two-core machine skews the figures.
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ import numpy as np
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
-from export.exporter import export_onnx, session
+from export.exporter import OPT_LEVELS, export_onnx, optimize_offline, session
 from export.graph import PlanGraph, example_inputs
 from model.checkpoint import load_model
 from model.config import BASE, TINY
@@ -69,12 +71,26 @@ def bench_model(planner: Planner, onnx_path: Path, batch: int, runs: int, thread
             "ort_gflops": gflop / ort[0], "ort_fps": batch / ort[0]}  # fmt: skip
 
 
+def bench_levels(planner: Planner, runs: int, threads: int) -> dict[str, float]:
+    """{opt level: batch-1 ms in ONNX Runtime}, each level applied offline to one fresh export."""
+    feed = {k: v.numpy() for k, v in example_inputs(planner, batch=1).items()}
+    out = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        raw = export_onnx(planner, Path(tmp) / "raw.onnx")
+        for level in OPT_LEVELS:
+            path = raw if level == "disable" else optimize_offline(raw, Path(tmp) / f"{level}.onnx", level)
+            sess = session(path, threads=threads, level="disable")  # as served: optimised already
+            out[level] = timed(lambda s=sess: s.run(["trajectory", "bev"], feed), runs)[0] * 1e3
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m export.bench", description=__doc__.split("\n")[0])
     p.add_argument("--models", nargs="*", default=[], help="model folders (planner.onnx, checkpoint.pt)")
     p.add_argument("--batch", nargs="+", type=int, default=[1, 8])
     p.add_argument("--runs", type=int, default=50)
     p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--opt-levels", action="store_true", help="also time each graph optimisation level")
     p.add_argument("--json", help="write the rows here too")
     args = p.parse_args(argv)
     models: list[tuple[Planner, Path]] = []
@@ -106,8 +122,15 @@ def main(argv: list[str] | None = None) -> int:
                   f"| {r['ort_ms']:.1f} ({r['ort_p90_ms']:.1f}) | {r['speedup']:.2f} "
                   f"| {r['ort_gflops']:.1f} ({100 * r['ort_gflops'] / peak:.0f}%) | {r['ort_fps']:.0f} |",
                   flush=True)  # fmt: skip
+    levels = {}
+    if args.opt_levels:
+        print(f"\n| model | {' | '.join(f'{lv} ms' for lv in OPT_LEVELS)} |")
+        print(f"|---|{'---:|' * len(OPT_LEVELS)}")
+        for planner, _ in models:
+            levels[planner.cfg.name] = ms = bench_levels(planner, args.runs, args.threads)
+            print(f"| {planner.cfg.name} | {' | '.join(f'{ms[lv]:.2f}' for lv in OPT_LEVELS)} |", flush=True)
     if args.json:
-        report = {"peak_gflops": peak, "threads": args.threads, "rows": rows}
+        report = {"peak_gflops": peak, "threads": args.threads, "rows": rows, "opt_levels_ms": levels}
         Path(args.json).write_text(json.dumps(report, indent=1) + "\n")
     tmp.cleanup()
     return 0

@@ -4,8 +4,8 @@ from dataclasses import replace
 
 import torch
 
-from export.bench import bench_model, main, matmul_peak
-from export.exporter import export_onnx
+from export.bench import bench_levels, bench_model, main, matmul_peak
+from export.exporter import OPT_LEVELS, export_onnx
 from model.config import TINY
 from model.planner import Planner
 
@@ -22,3 +22,10 @@ def test_bench_rows_are_complete(tmp_path):
 def test_refuses_a_folder_without_a_graph(tmp_path, capsys):
     assert main(["--models", str(tmp_path)]) == 2
     assert "run python -m export first" in capsys.readouterr().err
+
+
+def test_every_optimisation_level_is_timed():
+    torch.manual_seed(0)
+    planner = Planner(replace(TINY, image_size=(32, 48))).eval()
+    ms = bench_levels(planner, runs=2, threads=1)
+    assert set(ms) == set(OPT_LEVELS) and all(v > 0 for v in ms.values())

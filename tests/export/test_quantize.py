@@ -1,0 +1,41 @@
+"""The int8 trial runs end to end on a small planner and a small world, and reports what it measured."""
+
+import json
+import math
+from dataclasses import replace
+
+import torch
+
+from export.__main__ import main as export
+from export.quantize import INT8, main
+from model.checkpoint import save_checkpoint
+from model.config import TINY
+from model.planner import Planner
+
+
+def test_int8_trial_reports_speed_and_plan_quality(make_world, tmp_path, capsys):
+    cfg = replace(TINY, image_size=(32, 48))
+    torch.manual_seed(0)
+    folder = tmp_path / "tiny"
+    save_checkpoint(tmp_path / "ckpt.pt", cfg, Planner(cfg), step=1)
+    assert export(["--checkpoint", str(tmp_path / "ckpt.pt"), "--out", str(folder)]) == 0
+    (folder / "checkpoint.pt").write_bytes((tmp_path / "ckpt.pt").read_bytes())
+    data = tmp_path / "world"
+    data.mkdir()
+    for split in ("train", "val"):
+        (data / split).symlink_to(make_world(split, 8, seed=3) / split)
+    args = ["--model", str(folder), "--data", str(data), "--calib", "4", "--frames", "6", "--runs", "3",
+            "--threads", "1"]  # fmt: skip
+    assert main(args) == 0
+    report = json.loads((folder / "quantize.json").read_text())
+    assert report["quality"]["frames"] == 6
+    for name in ("float", "int8"):
+        assert report["latency_ms"][name] > 0 and math.isfinite(report["quality"][name]["l2_ave_all"])
+    assert report["quality"]["max_waypoint_change_m"] >= 0
+    assert (folder / INT8).is_file() == report["kept"]
+    assert "L2 Ave_all over 6 val frames" in capsys.readouterr().out
+
+
+def test_refuses_a_folder_without_a_checkpoint(tmp_path, capsys):
+    assert main(["--model", str(tmp_path), "--data", str(tmp_path)]) == 2
+    assert "needs checkpoint.pt" in capsys.readouterr().err
