@@ -1,7 +1,15 @@
-"""Shared fixtures: small generated world splits, made once per test session and parameters."""
+"""Shared fixtures, made once per test session: small generated world splits, and a model
+repository of two small exported planners (service, load-test and monitoring tests use it)."""
+
+from dataclasses import replace
 
 import pytest
+import torch
 
+from export.__main__ import main as export
+from model.checkpoint import save_checkpoint
+from model.config import TINY
+from model.planner import Planner
 from model.world.__main__ import main as world_cli
 
 
@@ -21,3 +29,17 @@ def make_world(tmp_path_factory):
         return made[key]
 
     return make
+
+
+@pytest.fixture(scope="session")
+def model_repo(tmp_path_factory):
+    """``tiny`` (temporal, vision only) and ``base`` (the "+" variant: it needs the ego status),
+    both at 32x48, exported with ``python -m export``."""
+    root = tmp_path_factory.mktemp("artifacts")
+    small = replace(TINY, image_size=(32, 48))
+    for name, cfg in (("tiny", small), ("base", replace(small, name="base", use_ego_status=True))):
+        torch.manual_seed(0)
+        ckpt = root / f"{name}.pt"
+        save_checkpoint(ckpt, cfg, Planner(cfg), step=1)
+        assert export(["--checkpoint", str(ckpt), "--out", str(root / name)]) == 0
+    return root

@@ -1,42 +1,23 @@
-"""A real model repository and a real uvicorn server for the service tests.
+"""A real uvicorn server for the service tests (on ``model_repo``, from tests/conftest.py).
 
-Two small planners are exported with ``python -m export``: ``tiny`` (temporal, vision only) and
-``base`` (the "+" variant: it needs the ego status). Frames are real JPEGs of a rendered scene.
+Frames are real JPEGs of a rendered scene.
 """
 
 import io
 import socket
 import threading
 import time
-from dataclasses import replace
 
 import httpx
 import numpy as np
 import pytest
-import torch
 import uvicorn
 from PIL import Image
 
-from export.__main__ import main as export
-from model.checkpoint import save_checkpoint
-from model.config import TINY
-from model.planner import Planner
 from model.world.camera import CAMERAS
 from model.world.dataset import SceneRenderer, make_scene
 from service.app import create_app
 from service.settings import Settings
-
-
-@pytest.fixture(scope="session")
-def model_repo(tmp_path_factory):
-    root = tmp_path_factory.mktemp("artifacts")
-    small = replace(TINY, image_size=(32, 48))
-    for name, cfg in (("tiny", small), ("base", replace(small, name="base", use_ego_status=True))):
-        torch.manual_seed(0)
-        ckpt = root / f"{name}.pt"
-        save_checkpoint(ckpt, cfg, Planner(cfg), step=1)
-        assert export(["--checkpoint", str(ckpt), "--out", str(root / name)]) == 0
-    return root
 
 
 @pytest.fixture(scope="session")

@@ -1,0 +1,278 @@
+"""``python -m loadtest compare --models tiny,base --out DIR [--users 1,2,4,8] [--duration 30s]
+[--rate R] [--url URL] [--frames camera|model] [--smoke]``
+
+Starts dima-serve with both models (unless ``--url``), warms each model up, then per model: a
+closed-loop sweep with Locust (N vehicles sending back to back, N from ``--users``) and an
+open-loop run at a constant arrival rate (default 70 % of the best closed-loop throughput, so
+the server is loaded but not overloaded). The runs never overlap: each waits until the server
+has nothing in flight, and ``/metrics`` is scraped around each one. Writes DIR/report.md,
+latency.png, timeline.png, results.json and requests.csv.
+"""
+
+from __future__ import annotations
+
+import collections
+import secrets
+import shlex
+import subprocess
+import sys
+import threading
+from datetime import UTC, datetime
+from functools import partial
+
+import httpx
+from tqdm import tqdm
+
+from loadtest import cli, report
+from loadtest.closedloop import run_locust
+from loadtest.frames import Bodies, camera_frames, load_keyframes, model_frames
+from loadtest.observe import CpuMeter, breakdown, machine, scrape, wait_idle
+from loadtest.openloop import run_open_loop
+from loadtest.stats import summarize
+
+OPEN_LOOP_SHARE = 0.7
+
+
+class Refused(Exception):
+    """Input the comparison cannot run with; the message is for the user."""
+
+
+def _get(url: str, path: str) -> httpx.Response:
+    try:
+        return httpx.get(f"{url}{path}", timeout=5, trust_env=False)
+    except httpx.TransportError as err:
+        raise Refused(f"cannot reach {url}: {err}") from None
+
+
+def _check_models(args) -> None:
+    if args.url:
+        r = _get(args.url, "/readyz")
+        if r.status_code != 200:
+            raise Refused(f"{args.url} is not ready (GET /readyz answered {r.status_code})")
+        loaded = set(r.json().get("models", []))
+        missing = [m for m in args.models if m not in loaded]
+        where = f"loaded at {args.url}: {', '.join(sorted(loaded)) or 'none'}"
+    else:
+        missing = [m for m in args.models if not (args.model_dir / m / "planner.onnx").is_file()]
+        where = f"no planner.onnx under {args.model_dir} (run python -m export)"
+    if missing:
+        raise Refused(f"unknown model(s) {', '.join(missing)}; {where}")
+
+
+class Service:
+    """dima-serve in a subprocess (``service.bench.start_server``), its stderr drained in a thread:
+    a full pipe would otherwise block the server mid-run."""
+
+    def __init__(self, args):
+        from service.bench import start_server  # imports the service stack: only when starting one
+        from service.settings import Settings
+
+        # Settings read the same DIMA_* environment the subprocess inherits: these are its values
+        s = Settings(model_dir=args.model_dir, models=args.models, ort_threads=args.threads)
+        self.settings = s.model_dump(
+            include={
+                "ort_threads",
+                "max_batch",
+                "max_batch_delay_ms",
+                "queue_size",
+                "deadline_ms",
+                "warmup_runs",
+            }
+        )
+        try:
+            self.proc, self.url = start_server(args.model_dir, args.models, args.threads)
+        except RuntimeError as err:
+            raise Refused(f"could not start dima-serve: {err}") from None
+        self.tail = collections.deque(maxlen=40)
+        threading.Thread(target=self._drain, daemon=True).start()
+
+    def _drain(self) -> None:
+        for line in self.proc.stderr:
+            self.tail.append(line)
+
+    def stop(self) -> None:
+        self.proc.terminate()
+        try:
+            self.proc.wait(10)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+
+
+def _warm_up(url: str, model: str, bodies: Bodies, n: int) -> None:
+    """Sequential requests so the first measured ones meet warm caches and connections."""
+    stream = f"warmup-{secrets.token_hex(3)}"
+    with httpx.Client(base_url=url, timeout=60, trust_env=False) as client:
+        for i in range(n):
+            r = client.post(
+                f"/plan?model={model}",
+                content=bodies.body(i % len(bodies), stream),
+                headers={"content-type": bodies.content_type},
+            )
+            if r.status_code != 200:
+                raise Refused(f"warm-up request to {model} answered {r.status_code}: {r.text[:300]}")
+
+
+def _line(model: str, label: str, s: dict) -> str:
+    lat = s["latency_ms"] or {}
+    errors = ", ".join(f"{k}: {v}" for k, v in s["errors"].items()) or "none"
+    f, cpu = report.fmt, s["cpu"]
+    return (
+        f"[{model}] {label}: {s['fps']:.2f} FPS, p50 {f(lat.get('p50'))} ms, p99 {f(lat.get('p99'))} ms, "
+        f"errors {errors}, client CPU {f(cpu['client_cpu_pct'], 0)} %, "
+        f"server CPU {f(cpu['server_cpu_pct'], 0)} %"
+    )
+
+
+def _measure(url: str, model: str, meter: CpuMeter, go) -> tuple:
+    """Run ``go()`` between two scrapes of /metrics, once the server is idle;
+    -> (run, server breakdown, cpu)."""
+    if not wait_idle(url):
+        print(f"warning: {url} still has /plan requests in flight; this run overlaps them", file=sys.stderr)
+    before = scrape(url)
+    with meter:
+        run = go()
+    wait_idle(url)
+    return run, breakdown(before, scrape(url), model), meter.result
+
+
+def _closed(args, url: str, pid: int | None, name: str, folder, users: int) -> tuple[dict, list]:
+    run_id = f"{secrets.token_hex(3)}-{name}-u{users}"
+    go = partial(run_locust, url, name, users, args.duration, folder, args.out / "locust", run_id)
+    run, server, cpu = _measure(url, name, CpuMeter("children", pid), go)
+    if run.cpu_s is not None:  # Locust's CPU over the run itself, its start-up left out
+        cpu |= {"client_cpu_pct_with_startup": cpu["client_cpu_pct"]}
+        cpu["client_cpu_pct"] = 100 * run.cpu_s / max(run.end - run.start, 1e-9)
+    s = summarize(run.rows, run.end - run.start)
+    s |= {"kind": "closed", "users": users, "start": run.start, "end": run.end, "server": server, "cpu": cpu}
+    s |= {"locust": run.locust, "client_saturated": run.client_saturated}
+    print(_line(name, report.run_label(s), s), flush=True)
+    return s, run.rows
+
+
+def _open(args, url: str, pid: int | None, name: str, bodies: Bodies, rate: float) -> tuple[dict, list]:
+    run_id = f"{secrets.token_hex(3)}-{name}-open"
+    path, headers = f"/plan?model={name}", {"content-type": bodies.content_type}
+
+    def make(i: int):
+        # request i belongs to vehicle i % V, which sends its keyframes in order, a new stream per lap
+        v, n = i % args.vehicles, i // args.vehicles
+        k, lap = n % len(bodies), n // len(bodies)
+        return path, bodies.body(k, f"{run_id}-o{v}-lap{lap}"), headers, k
+
+    total = min(args.max_requests, max(1, round(rate * args.open_duration)))
+    with tqdm(total=total, desc=f"{name} open loop {rate:.2f} req/s", unit="req", leave=False) as bar:
+        go = partial(run_open_loop, url, make, rate, args.open_duration, max_requests=args.max_requests,
+                     max_in_flight=args.max_in_flight, progress=bar.update)  # fmt: skip
+        run, server, cpu = _measure(url, name, CpuMeter("self", pid), go)
+    # the window is at least the scheduled span: n requests at `rate` take n / rate, even though
+    # the last one is due 1 / rate before that
+    s = summarize(run.rows, max(len(run.rows) / rate, run.end - run.start), offered_rps=rate)
+    s |= {"kind": "open", "users": None, "vehicles": args.vehicles, "start": run.start, "end": run.end}
+    s |= {"server": server, "cpu": cpu}
+    print(_line(name, report.run_label(s), s), flush=True)
+    return s, run.rows
+
+
+def _bench_model(args, url: str, pid: int | None, name: str, folder, samples: dict) -> list[dict]:
+    bodies = Bodies(load_keyframes(folder))
+    _warm_up(url, name, bodies, args.warmup)
+    runs = []
+    for users in args.users:
+        runs.append(_closed(args, url, pid, name, folder, users))
+    rate = args.rate or OPEN_LOOP_SHARE * max(s["fps"] for s, _ in runs)
+    if rate > 0:
+        runs.append(_open(args, url, pid, name, bodies, rate))
+    else:
+        print(f"[{name}] no successful closed-loop plan: open loop skipped", flush=True)
+    for s, rows in runs:
+        samples[name, report.run_label(s)] = rows
+    return [s for s, _ in runs]
+
+
+def _frames_desc(args, folder, bodies_bytes: int) -> str:
+    kind = "camera JPEGs" if args.frames == "camera" else "model-size PNGs"
+    return (
+        f"{args.frames} ({kind}, ~{bodies_bytes / 1e6:.2f} MB per request), {args.split} scene {args.scene}, "
+        f"from camera renders at {args.frame_size[0]}x{args.frame_size[1]}, cached in {folder}"
+    )
+
+
+def compare(args, argv: list[str]) -> int:
+    _check_models(args)
+    print(
+        f"frames: {args.split} scene {args.scene} at {args.frame_size[0]}x{args.frame_size[1]} "
+        "(rendered once, then cached)",
+        flush=True,
+    )
+    cameras = camera_frames(args.split, args.scene, args.frame_size)
+    levels = len(args.users) * (args.duration + 2) + args.open_duration + 2
+    print(
+        f"plan: {len(args.models)} model(s) x ({len(args.users)} closed-loop levels x {args.duration:g} s + "
+        f"open loop {args.open_duration:g} s), about {len(args.models) * levels / 60:.1f} min",
+        flush=True,
+    )
+    service = None if args.url else Service(args)
+    url = args.url or service.url
+    results = {
+        "created": datetime.now(UTC).isoformat(timespec="seconds"),
+        "command": "python -m loadtest " + shlex.join(argv),
+        "machine": machine(),
+        "server": {"url": url, "settings": service.settings if service else None},
+        "models": {},
+    }
+    samples: dict = {}
+    try:
+        cards = {c["name"]: c for c in _get(url, "/v1/models").json()["models"]}
+        for name in args.models:
+            card = cards[name]
+            folder = cameras if args.frames == "camera" else model_frames(cameras, tuple(card["image_size"]))
+            size = len(Bodies(load_keyframes(folder)).body(0, "x"))
+            results["models"][name] = {
+                "card": {k: card[k] for k in ("version", "image_size", "temporal", "uses_ego_status")},
+                "frames": _frames_desc(args, folder, size),
+                "runs": [],
+            }
+            pid = service.proc.pid if service else None
+            results["models"][name]["runs"] = _bench_model(args, url, pid, name, folder, samples)
+    except BaseException:
+        if service and service.tail:
+            print("dima-serve stderr (last lines):\n" + "".join(service.tail), file=sys.stderr)
+        raise
+    finally:
+        if service:
+            service.stop()
+    first = next(iter(results["models"].values()))
+    results["args"] = {
+        "models": args.models,
+        "users": args.users,
+        "duration_s": args.duration,
+        "open_duration_s": args.open_duration,
+        "rate": args.rate,
+        "vehicles": args.vehicles,
+        "max_in_flight": args.max_in_flight,
+        "max_requests": args.max_requests,
+        "warmup": args.warmup,
+        "frames": args.frames,
+        "frames_desc": first["frames"],
+        "frame_size": list(args.frame_size),
+        "smoke": args.smoke,
+        "url_given": bool(args.url),
+    }
+    report.write_all(args.out, results, samples)
+    print(f"wrote {args.out}/report.md, latency.png, timeline.png, results.json, requests.csv")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    args = cli.parse(argv)  # bad flags: argparse prints why and exits 2
+    try:
+        return compare(args, argv)
+    except Refused as err:
+        print(f"python -m loadtest: error: {err}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,146 @@
+"""The frames the load test sends: one world scene's keyframes, rendered once and cached on disk.
+
+Camera-size JPEGs (1600x900, as a camera rig sends them) are rendered by ``python -m model.world
+frames`` into ``$DIMA_LOADTEST_CACHE`` (default ``~/.cache/dima-serve/frames``) as
+``<split>-<scene>-<H>x<W>/frame<k>/<CAM>.jpg`` plus ``meta.json``; the model-size variant is a
+sibling folder of PNGs resized to the model's input. Rendering 1600x900 costs tens of seconds,
+so it must never happen per request: the load generators only read these folders.
+
+A request body is built by hand (multipart/form-data, a part per camera, then ``meta``): the six
+image parts of a keyframe are joined once, and only the small ``meta`` part, which carries the
+vehicle's ``stream_id``, is added per request, so the client spends its CPU on sending, not on
+re-encoding a megabyte per request.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import secrets
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+
+from model.world.camera import CAMERAS
+
+CAMERA_SIZE = (900, 1600)  # H, W of a nuScenes camera
+KEYFRAMES = 10  # what one world scene holds
+_EXT = {"jpg": "image/jpeg", "png": "image/png"}
+
+
+def cache_root() -> Path:
+    return Path(os.environ.get("DIMA_LOADTEST_CACHE") or Path.home() / ".cache" / "dima-serve" / "frames")
+
+
+def _complete(folder: Path, ext: str) -> bool:
+    names = ["meta.json"] + [f"{c}.{ext}" for c in CAMERAS]
+    return all((folder / f"frame{k}" / n).is_file() for k in range(KEYFRAMES) for n in names)
+
+
+def _publish(tmp: Path, folder: Path) -> Path:
+    """Move a finished render into place in one rename, so a crash or a concurrent render never
+    leaves a half-written cache that a later run would take for complete."""
+    try:
+        tmp.rename(folder)
+    except OSError:  # another process published it first: theirs is as good as ours
+        shutil.rmtree(tmp, ignore_errors=True)
+    return folder
+
+
+def camera_frames(
+    split: str = "val", scene: int = 0, size: tuple[int, int] = CAMERA_SIZE, root: Path | None = None
+) -> Path:
+    """The folder of a scene's keyframes as camera JPEGs, rendered on first use."""
+    folder = (root or cache_root()) / f"{split}-{scene}-{size[0]}x{size[1]}"
+    if _complete(folder, "jpg"):
+        return folder
+    from model.world.__main__ import main as world_cli  # numpy rendering: only when not cached
+
+    folder.parent.mkdir(parents=True, exist_ok=True)
+    tmp = folder.with_name(f".{folder.name}.{secrets.token_hex(4)}")
+    args = [
+        "frames",
+        "--split",
+        split,
+        "--scene",
+        str(scene),
+        "--frames",
+        str(KEYFRAMES),
+        "--image-size",
+        f"{size[0]}x{size[1]}",
+        "--out",
+        str(tmp),
+    ]
+    if world_cli(args) != 0:
+        raise RuntimeError(f"rendering {folder.name} failed")
+    shutil.rmtree(folder, ignore_errors=True)  # an incomplete leftover of an older layout
+    return _publish(tmp, folder)
+
+
+def model_frames(cameras: Path, size: tuple[int, int]) -> Path:
+    """The camera keyframes resized to the model's input (H, W) as PNG, next to them in the cache."""
+    folder = cameras.with_name(f"{cameras.name}-png{size[0]}x{size[1]}")
+    if _complete(folder, "png"):
+        return folder
+    from service.bench import model_size_pngs  # pulls in the service (onnxruntime): only to build
+
+    tmp = folder.with_name(f".{folder.name}.{secrets.token_hex(4)}")
+    for k in range(KEYFRAMES):
+        src, dst = cameras / f"frame{k}", tmp / f"frame{k}"
+        dst.mkdir(parents=True)
+        jpegs = {cam: (src / f"{cam}.jpg").read_bytes() for cam in CAMERAS}
+        for cam, png in model_size_pngs(jpegs, size).items():
+            (dst / f"{cam}.png").write_bytes(png)
+        shutil.copy(src / "meta.json", dst / "meta.json")
+    shutil.rmtree(folder, ignore_errors=True)
+    return _publish(tmp, folder)
+
+
+@dataclass(frozen=True)
+class Keyframe:
+    images: dict[str, bytes]  # camera -> JPEG or PNG, in CAMERAS order
+    meta: dict  # command, ego_status (the stream_id is the sender's)
+    ext: str
+
+
+def load_keyframes(folder: Path) -> list[Keyframe]:
+    frames = []
+    for k in range(KEYFRAMES):
+        sub = folder / f"frame{k}"
+        ext = next((e for e in _EXT if (sub / f"{CAMERAS[0]}.{e}").is_file()), None)
+        if ext is None:
+            raise FileNotFoundError(f"no {CAMERAS[0]}.jpg or .png in {sub}")
+        meta = json.loads((sub / "meta.json").read_text())
+        meta.pop("stream_id", None)
+        frames.append(Keyframe({c: (sub / f"{c}.{ext}").read_bytes() for c in CAMERAS}, meta, ext))
+    return frames
+
+
+def _part(boundary: bytes, name: str, filename: str, ctype: str, data: bytes) -> bytes:
+    head = f'Content-Disposition: form-data; name="{name}"; filename="{filename}"\r\nContent-Type: {ctype}'
+    return b"--" + boundary + b"\r\n" + head.encode() + b"\r\n\r\n" + data + b"\r\n"
+
+
+class Bodies:
+    """multipart/form-data bodies of a scene's keyframes for POST /plan, one boundary for all."""
+
+    def __init__(self, keyframes: list[Keyframe]):
+        self.keyframes = keyframes
+        blobs = [d for f in keyframes for d in f.images.values()]
+        while True:  # a boundary that occurs inside an image would cut it short
+            self.boundary = b"dima" + secrets.token_hex(16).encode()
+            if not any(self.boundary in d for d in blobs):
+                break
+        self.content_type = f"multipart/form-data; boundary={self.boundary.decode()}"
+        self._images = [
+            b"".join(_part(self.boundary, c, f"{c}.{f.ext}", _EXT[f.ext], d) for c, d in f.images.items())
+            for f in keyframes
+        ]
+
+    def __len__(self) -> int:
+        return len(self.keyframes)
+
+    def body(self, k: int, stream_id: str) -> bytes:
+        meta = json.dumps(self.keyframes[k].meta | {"stream_id": stream_id}).encode()
+        tail = _part(self.boundary, "meta", "meta.json", "application/json", meta)
+        return self._images[k] + tail + b"--" + self.boundary + b"--\r\n"
