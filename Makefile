@@ -7,7 +7,7 @@ comma  := ,
 STAMP  := $(VENV)/.installed-$(subst $(comma),-,$(EXTRAS))
 
 .PHONY: install test lint serve data preview bench-world train-tiny train-base train-ad_mlp \
-        ship-ad_mlp results latency clean  # ship-% is a pattern rule: make skips those for .PHONY names
+        ship-ad_mlp results latency bench-service loadtest clean  # ship-% is a pattern rule: make skips those for .PHONY names
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -73,12 +73,25 @@ ship-%: $(STAMP)
 		--json artifacts/$*/eval_blank.json --markdown artifacts/$*/eval_blank.md
 	$(PY) -m model.visualize --checkpoint artifacts/$*/checkpoint.pt --data $(DATA) --index 74 \
 		--out artifacts/$*/plan.png
+	$(PY) -m export --checkpoint artifacts/$*/checkpoint.pt --out artifacts/$*
+
+# the int8 trial (issue 4): artifacts/NAME/quantize.json, planner.int8.onnx only if it is faster
+quantize-%: $(STAMP)
+	$(PY) -m export.quantize --model artifacts/$* --data $(DATA)
 
 results: $(STAMP)
 	$(PY) -m model.results --write README.md
 
 latency: $(STAMP)
-	$(PY) -m export.bench --models artifacts/tiny artifacts/base
+	$(PY) -m export.bench --models artifacts/tiny artifacts/base --opt-levels
+
+# /plan over HTTP against ONNX Runtime alone, model-size PNGs and camera-size JPEGs
+bench-service: $(STAMP)
+	$(PY) -m service.bench --model_dir artifacts --models tiny base
+
+# issue 5: Tiny vs Base under load (Locust closed-loop sweep + open-loop constant rate)
+loadtest: $(STAMP)
+	$(PY) -m loadtest compare --models tiny,base --users 1,2,4,8 --duration 30s --out runs/loadtest
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache
