@@ -11,8 +11,9 @@ COPY service ./service
 # (export/ and loadtest/ stay out: the image serves, it does not export or load-test)
 RUN pip install ".[serve]" && useradd --create-home --uid 10001 dima
 
-# the served models: manifest.json and planner.onnx of each (checkpoints stay out of the image)
-COPY artifacts/tiny/manifest.json artifacts/tiny/planner.onnx ./artifacts/tiny/
+# the served models: manifest.json, planner.onnx and, where quantisation paid, planner.int8.onnx
+# (DIMA_INT8=true serves it); checkpoints stay out of the image
+COPY artifacts/tiny/manifest.json artifacts/tiny/planner.onnx artifacts/tiny/planner.int8.onnx ./artifacts/tiny/
 
 USER dima
 EXPOSE 8000

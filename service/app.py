@@ -21,6 +21,36 @@ from service.state import ApiError, AppState
 _UNTIMED = {"/metrics", "/healthz", "/readyz", "/v2/health/live", "/v2/health/ready"}
 
 
+class RequestMetrics:
+    """Pure ASGI middleware (cheaper than an ``@app.middleware`` one): times every request but
+    the probes and scrapes, by endpoint, model, mode and status code, and counts those in flight.
+    The routers name the model and mode in ``request.state`` (the scope's "state" dict)."""
+
+    def __init__(self, app, state: AppState):
+        self.app, self.state = app, state
+
+    async def __call__(self, scope, receive, send):
+        metrics = self.state.metrics
+        if scope["type"] != "http" or scope["path"] in _UNTIMED or metrics is None:
+            return await self.app(scope, receive, send)
+        path, code, t0 = scope["path"], 500, time.perf_counter()
+
+        async def send_and_note(message):
+            nonlocal code
+            if message["type"] == "http.response.start":
+                code = message["status"]
+            await send(message)
+
+        metrics.in_flight.labels(path).inc()
+        try:
+            await self.app(scope, receive, send_and_note)
+        finally:
+            metrics.in_flight.labels(path).dec()
+            named = scope.get("state", {})
+            labels = (path, named.get("model", ""), named.get("mode", ""), str(code))
+            metrics.request.labels(*labels).observe(time.perf_counter() - t0)
+
+
 class BodyLimit:
     """Pure ASGI middleware: a body over ``limit`` bytes gets 413 before the app sees it, whether
     or not the client declared its length. The body is read up front (at most ``limit`` bytes
@@ -90,25 +120,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         msg = "; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in err.errors())
         return fail(request, 422, "bad_request", msg)
 
-    @app.middleware("http")
-    async def observe(request: Request, call_next):
-        path = request.url.path
-        if path in _UNTIMED or state.metrics is None:
-            return await call_next(request)
-        t0 = time.perf_counter()
-        state.metrics.in_flight.labels(path).inc()
-        code = 500
-        try:
-            response = await call_next(request)
-            code = response.status_code
-            return response
-        finally:
-            state.metrics.in_flight.labels(path).dec()
-            model = getattr(request.state, "model", "")
-            mode = getattr(request.state, "mode", "")
-            state.metrics.request.labels(path, model, mode, str(code)).observe(time.perf_counter() - t0)
-
     for router in (health.router, models.router, plan.router, v2.router):
         app.include_router(router)
     app.add_middleware(BodyLimit, limit=int(settings.max_body_mb * 2**20))
+    app.add_middleware(RequestMetrics, state=state)
     return app

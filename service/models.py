@@ -14,7 +14,7 @@ import numpy as np
 
 from model.world.camera import CameraRig
 
-PLANNER, MANIFEST = "planner.onnx", "manifest.json"
+PLANNER, INT8, MANIFEST = "planner.onnx", "planner.int8.onnx", "manifest.json"
 
 
 class ModelLoadError(RuntimeError):
@@ -34,28 +34,34 @@ class PlanInput:
 
 
 class ServedModel:
-    def __init__(self, folder: Path, threads: int):
+    def __init__(self, folder: Path, threads: int, int8: bool = False):
+        """``int8``: serve ``planner.int8.onnx`` (``python -m export.quantize`` keeps one only where
+        it is faster and costs under 5% of L2) instead of the float graph."""
         import onnxruntime as ort
 
         self.folder = folder
-        manifest_path, graph = folder / MANIFEST, folder / PLANNER
+        name = INT8 if int8 else PLANNER
+        manifest_path, graph = folder / MANIFEST, folder / name
         if not (manifest_path.is_file() and graph.is_file()):
-            raise ModelLoadError(f"{folder} needs {MANIFEST} and {PLANNER}: run python -m export")
+            hint = f"make quantize-{folder.name}" if int8 else "python -m export"
+            raise ModelLoadError(f"{folder} needs {MANIFEST} and {name}: run {hint}")
         self.manifest = json.loads(manifest_path.read_text())
         with open(graph, "rb") as f:
             self.sha256 = hashlib.file_digest(f, "sha256").hexdigest()
-        if self.sha256 != self.manifest["files"][PLANNER]:
+        if self.sha256 != self.manifest["files"].get(name):
             raise ModelLoadError(f"{graph} does not match the sha256 in its manifest")
         opts = ort.SessionOptions()
         opts.intra_op_num_threads = threads
         opts.inter_op_num_threads = 1
-        # the graph was optimised offline by export; redoing it would only slow the start
-        opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_DISABLE_ALL
+        # export saved the graph at the portable "extended" level; "all" adds the NCHWc layout
+        # transforms, tuned to this CPU's vector width (ONNX Runtime warns against saving those),
+        # so they are applied here, once per session: on Tiny they halve the latency
+        opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
         self.session = ort.InferenceSession(str(graph), opts, providers=["CPUExecutionProvider"])
         self.inputs = [i.name for i in self.session.get_inputs()]
         self.outputs = [o.name for o in self.session.get_outputs()]
         m = self.manifest
-        self.name, self.version = m["name"], m["version"]
+        self.name, self.version = m["name"], m["version"] + ("-int8" if int8 else "")
         self.image_size: tuple[int, int] = tuple(m["image_size"])
         self.uses_ego_status, self.temporal = m["uses_ego_status"], m["temporal"]
         cfg = m["config"]
@@ -88,14 +94,14 @@ class ServedModel:
             self.run([frame])
 
 
-def load_model(model_dir: Path, name: str, threads: int) -> ServedModel:
+def load_model(model_dir: Path, name: str, threads: int, int8: bool = False) -> ServedModel:
     """One model from the repository; any failure (missing, tampered, unreadable graph) is a
     ModelLoadError that says which file and why."""
     folder = Path(model_dir) / name
     if not folder.is_dir():
         raise ModelLoadError(f"no model folder {folder} (see DIMA_MODEL_DIR, DIMA_MODELS)")
     try:
-        return ServedModel(folder, threads)
+        return ServedModel(folder, threads, int8)
     except ModelLoadError:
         raise
     except Exception as err:  # onnxruntime's own errors (a corrupt graph) and bad manifests

@@ -21,6 +21,8 @@ class Settings(BaseSettings):
     host: str = Field("127.0.0.1", description="bind address")
     port: int = Field(8000, ge=0, le=65535, description="bind port (0: any free port)")
     ort_threads: int = Field(2, ge=1, le=64, description="ONNX Runtime intra-op threads per session")
+    int8: bool = Field(False, description="serve each model's int8 graph (make quantize-NAME)")
+    decode_threads: int = Field(2, ge=1, le=64, description="threads decoding camera frames (one per core)")
     max_batch: int = Field(8, ge=1, le=64, description="largest micro-batch")
     max_batch_delay_ms: float = Field(
         0.0, ge=0, le=100,

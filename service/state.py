@@ -47,14 +47,14 @@ class AppState:
         loop = asyncio.get_running_loop()
         for name in s.models:
             try:
-                model = await loop.run_in_executor(None, load_model, s.model_dir, name, s.ort_threads)
+                model = await loop.run_in_executor(None, load_model, s.model_dir, name, s.ort_threads, s.int8)
                 self.models[name] = model
             except ModelLoadError as err:  # keep serving probes and metrics; never turn ready
                 self.load_errors[name] = str(err)
                 log.error("model %s did not load, /readyz stays false: %s", name, err)
         # one inference thread per session: each runs its batches back to back with ort_threads cores
         self.inference = ThreadPoolExecutor(max(1, len(self.models)), thread_name_prefix="inference")
-        self.decoding = ThreadPoolExecutor(2, thread_name_prefix="decode")
+        self.decoding = ThreadPoolExecutor(s.decode_threads, thread_name_prefix="decode")
         for name, model in self.models.items():
             self.metrics.model_info.labels(name, model.version, model.sha256).set(1)
             self.metrics.queue_capacity.labels(name).set(s.queue_size)

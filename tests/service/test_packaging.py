@@ -1,6 +1,7 @@
 """The serving path needs no torch, and the Dockerfile installs and copies what `make serve` uses
 (no Docker engine here: the image cannot be built, so its recipe is checked against the repo)."""
 
+import json
 import re
 import subprocess
 import sys
@@ -32,7 +33,8 @@ def test_dockerfile_matches_make_serve():
     for package in ("model", "service"):
         assert re.search(rf"^COPY {package} \./{package}$", docker, re.M), package
     for name in Settings().models:  # the models `make serve` serves
-        for f in ("manifest.json", "planner.onnx"):
+        listed = json.loads((ROOT / "artifacts" / name / "manifest.json").read_text())["files"]
+        for f in ("manifest.json", *listed):  # the graphs its manifest vouches for, int8 included
             assert f"artifacts/{name}/{f}" in docker
             assert (ROOT / "artifacts" / name / f).is_file(), f"artifacts/{name}/{f} is not in the repo"
     assert 'CMD ["dima-serve"]' in docker
