@@ -6,8 +6,9 @@ exported on the fly) and batch size: median and p90 latency over ``--runs`` runs
 warm-up, the eager/ORT ratio, and the achieved GFLOP/s (FLOPs counted by PyTorch's
 FlopCounterMode) beside this machine's measured float32 matmul peak at the same thread count.
 ``--opt-levels`` also times batch 1 at each of ONNX Runtime's graph optimisation levels, applied
-offline to a fresh export as ``python -m export --opt-level`` does: how the shipped level is
-chosen. Run it alone: anything else on a two-core machine skews the figures.
+offline to a fresh export as ``python -m export --opt-level`` does, and as served (the portable
+extended graph on disk, the CPU-specific "all" layout passes applied when the session opens):
+how the shipped levels are chosen. Run it alone: anything else on a two-core machine skews the figures.
 """
 
 from __future__ import annotations
@@ -79,8 +80,11 @@ def bench_levels(planner: Planner, runs: int, threads: int) -> dict[str, float]:
         raw = export_onnx(planner, Path(tmp) / "raw.onnx")
         for level in OPT_LEVELS:
             path = raw if level == "disable" else optimize_offline(raw, Path(tmp) / f"{level}.onnx", level)
-            sess = session(path, threads=threads, level="disable")  # as served: optimised already
+            sess = session(path, threads=threads, level="disable")  # exactly what is on disk
             out[level] = timed(lambda s=sess: s.run(["trajectory", "bev"], feed), runs)[0] * 1e3
+        # as served: the portable extended graph on disk, the CPU-specific layout passes at load
+        served = session(Path(tmp) / "extended.onnx", threads=threads, level="all")
+        out["served"] = timed(lambda: served.run(["trajectory", "bev"], feed), runs)[0] * 1e3
     return out
 
 
@@ -124,11 +128,13 @@ def main(argv: list[str] | None = None) -> int:
                   flush=True)  # fmt: skip
     levels = {}
     if args.opt_levels:
-        print(f"\n| model | {' | '.join(f'{lv} ms' for lv in OPT_LEVELS)} |")
-        print(f"|---|{'---:|' * len(OPT_LEVELS)}")
+        cols = (*OPT_LEVELS, "served")
+        print("\nbatch 1, ONNX Runtime; served = the extended graph on disk, level all applied at load")
+        print(f"| model | {' | '.join(f'{lv} ms' for lv in cols)} |")
+        print(f"|---|{'---:|' * len(cols)}")
         for planner, _ in models:
             levels[planner.cfg.name] = ms = bench_levels(planner, args.runs, args.threads)
-            print(f"| {planner.cfg.name} | {' | '.join(f'{ms[lv]:.2f}' for lv in OPT_LEVELS)} |", flush=True)
+            print(f"| {planner.cfg.name} | {' | '.join(f'{ms[lv]:.2f}' for lv in cols)} |", flush=True)
     if args.json:
         report = {"peak_gflops": peak, "threads": args.threads, "rows": rows, "opt_levels_ms": levels}
         Path(args.json).write_text(json.dumps(report, indent=1) + "\n")

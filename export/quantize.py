@@ -6,7 +6,8 @@ activations) calibrated on real training frames with real previous BEVs, then me
 the float graph it came from: batch-1 latency in ONNX Runtime, and what it costs in plan quality
 (L2 Ave_all, standardized, and the largest waypoint change) over the first ``--frames`` val
 frames streamed scene by scene as the service streams them. ``planner.int8.onnx`` is kept in the
-model folder only when it is faster; the figures go to ``quantize.json`` either way.
+model folder only when it is faster and costs at most 5% of L2 Ave_all; the figures go to
+``quantize.json`` either way.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from tqdm import tqdm
 from export.bench import timed
 from export.exporter import export_onnx, optimize_offline, session
 from export.graph import example_inputs, input_names
+from export.manifest import sha256, write_manifest
 from model.checkpoint import load_model
 from model.evaluate import scene_chains
 from model.metrics import agent_boxes_future, planning_metrics
@@ -30,6 +32,7 @@ from model.planner import Planner
 from model.world.reader import WorldReader
 
 INT8 = "planner.int8.onnx"
+L2_BUDGET = 0.05  # int8 is kept only if it is faster and costs at most 5% of L2 Ave_all
 
 
 def stream_feeds(planner: Planner, reader: WorldReader, limit: int, sess):
@@ -68,14 +71,14 @@ class Calibration:
         return next(self._feeds, None)
 
 
-def quantize(planner: Planner, raw: Path, calib: list[dict], dst: Path) -> Path:
+def quantize(raw: Path, calib: list[dict], dst: Path, ops: list[str]) -> Path:
     from onnxruntime.quantization import CalibrationMethod, QuantFormat, QuantType, quantize_static
     from onnxruntime.quantization.shape_inference import quant_pre_process
 
     pre = raw.with_name("pre.onnx")
     quant_pre_process(str(raw), str(pre), skip_symbolic_shape=True)  # symbolic pass trips on dynamo Reshapes
     quantize_static(str(pre), str(dst), Calibration(calib), quant_format=QuantFormat.QDQ, per_channel=True,
-                    activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8,
+                    activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8, op_types_to_quantize=ops,
                     calibrate_method=CalibrationMethod.MinMax)  # fmt: skip
     return dst
 
@@ -113,6 +116,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--frames", type=int, default=600, help="val frames scored")
     p.add_argument("--runs", type=int, default=50)
     p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--ops", nargs="+", default=["Conv"],
+                   help="op types quantised (the backbone's convs carry most FLOPs; quantising the "
+                   "attention and norms too wrecked the plans in our trial)")  # fmt: skip
     args = p.parse_args(argv)
     ckpt, served = args.model / "checkpoint.pt", args.model / "planner.onnx"
     if not (ckpt.is_file() and served.is_file()):
@@ -125,29 +131,41 @@ def main(argv: list[str] | None = None) -> int:
     level = json.loads((args.model / "manifest.json").read_text())["export"]["opt_level"]
     with tempfile.TemporaryDirectory() as tmp:
         raw = export_onnx(planner, Path(tmp) / "raw.onnx")
-        float_sess = session(served, threads=args.threads, level="disable")
+        float_sess = session(served, threads=args.threads, level="all")  # as the service opens it
         calib = [f for _, f in stream_feeds(planner, WorldReader(args.data, "train"), args.calib, float_sess)]
-        q = quantize(planner, raw, calib, Path(tmp) / "int8.onnx")
+        q = quantize(raw, calib, Path(tmp) / "int8.onnx", args.ops)
         candidate = optimize_offline(q, Path(tmp) / INT8, level)
-        int8_sess = session(candidate, threads=args.threads, level="disable")
+        int8_sess = session(candidate, threads=args.threads, level="all")
         feed = {k: v.numpy() for k, v in example_inputs(planner, batch=1).items()}
         latency = {name: timed(lambda s=s: s.run(["trajectory", "bev"], feed), args.runs)[0] * 1e3
                    for name, s in (("float", float_sess), ("int8", int8_sess))}  # fmt: skip
         quality = plan_quality(planner, WorldReader(args.data, "val"), args.frames,
                                {"float": float_sess, "int8": int8_sess})  # fmt: skip
+        cost = quality["int8"]["l2_ave_all"] / quality["float"]["l2_ave_all"] - 1
         faster = latency["int8"] < latency["float"]
-        if faster:
+        kept = faster and cost <= L2_BUDGET
+        manifest = json.loads((args.model / "manifest.json").read_text())
+        manifest["files"].pop(INT8, None)
+        manifest.pop("int8", None)
+        (args.model / INT8).unlink(missing_ok=True)
+        if kept:  # listed in the manifest, so the service can check it like the float graph
             (args.model / INT8).write_bytes(candidate.read_bytes())
-        else:
-            (args.model / INT8).unlink(missing_ok=True)
+            manifest["files"][INT8] = sha256(args.model / INT8)
+            manifest["int8"] = {"ops": args.ops, "latency_ms": latency, "l2_cost": cost,
+                                "l2_ave_all": quality["int8"]["l2_ave_all"],
+                                "frames": quality["frames"]}  # fmt: skip
+        write_manifest(args.model, manifest)
     report = {"model": planner.cfg.name, "threads": args.threads, "calibration_frames": args.calib,
-              "latency_ms": latency, "quality": quality, "kept": faster}  # fmt: skip
+              "ops": args.ops, "latency_ms": latency, "quality": quality, "l2_cost": cost, "faster": faster,
+              "kept": kept}  # fmt: skip
     (args.model / "quantize.json").write_text(json.dumps(report, indent=1) + "\n")
     print(f"{planner.cfg.name}: batch-1 ORT {latency['float']:.1f} ms float, {latency['int8']:.1f} ms int8 "
           f"({latency['float'] / latency['int8']:.2f}x); L2 Ave_all over {quality['frames']} val frames "
           f"{quality['float']['l2_ave_all']:.3f} -> {quality['int8']['l2_ave_all']:.3f} m, largest waypoint "
           f"change {quality['max_waypoint_change_m']:.3f} m; "
-          f"{'kept as ' + INT8 if faster else 'not kept: int8 is not faster here'}")  # fmt: skip
+          f"{'kept as ' + INT8 if kept else 'not kept' + ('' if faster else ': not faster')}")  # fmt: skip
+    if cost > L2_BUDGET:
+        print(f"int8 costs {100 * cost:.0f}% of L2 Ave_all, over the {100 * L2_BUDGET:.0f}% budget")
     return 0
 
 

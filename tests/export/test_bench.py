@@ -28,4 +28,4 @@ def test_every_optimisation_level_is_timed():
     torch.manual_seed(0)
     planner = Planner(replace(TINY, image_size=(32, 48))).eval()
     ms = bench_levels(planner, runs=2, threads=1)
-    assert set(ms) == set(OPT_LEVELS) and all(v > 0 for v in ms.values())
+    assert set(ms) == {*OPT_LEVELS, "served"} and all(v > 0 for v in ms.values())

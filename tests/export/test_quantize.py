@@ -4,6 +4,7 @@ import json
 import math
 from dataclasses import replace
 
+import pytest
 import torch
 
 from export.__main__ import main as export
@@ -11,6 +12,7 @@ from export.quantize import INT8, main
 from model.checkpoint import save_checkpoint
 from model.config import TINY
 from model.planner import Planner
+from service.models import ModelLoadError, ServedModel
 
 
 def test_int8_trial_reports_speed_and_plan_quality(make_world, tmp_path, capsys):
@@ -33,6 +35,14 @@ def test_int8_trial_reports_speed_and_plan_quality(make_world, tmp_path, capsys)
         assert report["latency_ms"][name] > 0 and math.isfinite(report["quality"][name]["l2_ave_all"])
     assert report["quality"]["max_waypoint_change_m"] >= 0
     assert (folder / INT8).is_file() == report["kept"]
+    manifest = json.loads((folder / "manifest.json").read_text())
+    assert (INT8 in manifest["files"]) == report["kept"]
+    if report["kept"]:  # the service serves it on request, checked against the manifest
+        served = ServedModel(folder, threads=1, int8=True)
+        assert served.version.endswith("-int8")
+    else:
+        with pytest.raises(ModelLoadError, match="make quantize-tiny"):
+            ServedModel(folder, threads=1, int8=True)
     assert "L2 Ave_all over 6 val frames" in capsys.readouterr().out
 
 
