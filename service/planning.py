@@ -67,7 +67,7 @@ def stack_frames(
 def decode_frames(
     model: ServedModel, frames: dict[str, bytes], meta: PlanMeta
 ) -> tuple[np.ndarray, np.ndarray]:
-    """All six cameras in this thread (the benchmark's reference path)."""
+    """All six cameras, in the calling thread (a decode-pool thread when serving)."""
     return stack_frames(model, [decode_camera(model, cam, frames[cam]) for cam in CAMERAS], meta)
 
 
@@ -81,11 +81,9 @@ async def plan(
         )
     loop = asyncio.get_running_loop()
     td = time.perf_counter()
-    # one task per camera: PIL releases the GIL while it decodes, so the pool's threads share them
-    decoded = await asyncio.gather(
-        *(loop.run_in_executor(state.decoding, decode_camera, model, cam, frames[cam]) for cam in CAMERAS)
-    )
-    images, ego2img = stack_frames(model, list(decoded), meta)
+    # one pool task per request, not per camera: splitting the six cameras measured no faster
+    # (PNG 7.0 ms either way) and costs six executor round trips on the hot path
+    images, ego2img = await loop.run_in_executor(state.decoding, decode_frames, model, frames, meta)
     decode_s = time.perf_counter() - td
     state.metrics.decode.labels(model_name).observe(decode_s)
 
