@@ -194,9 +194,11 @@ def main(argv: list[str] | None = None) -> int:
         "results": results, "perception": perception,
     }  # fmt: skip
     text = markdown(results, f"{name}, {args.split} split, step {state.get('step')}")
-    text += ("\nPerception heads (score >= 0.3): agents precision {agent_precision:.2f}, recall "
-             "{agent_recall:.2f} (within 2 m, same class); map Chamfer {map_chamfer_m:.2f} m, recall "
-             "{map_recall:.2f} (within 1.5 m)\n").format(**perception)  # fmt: skip
+    shown = {k: "n/a" if v is None else f"{v:.2f}" for k, v in perception.items()}  # n/a: none predicted
+    shown["map_chamfer_m"] += "" if perception["map_chamfer_m"] is None else " m"
+    text += ("\nPerception heads (score >= 0.3): agents precision {agent_precision}, recall "
+             "{agent_recall} (within 2 m, same class); map Chamfer {map_chamfer_m}, recall "
+             "{map_recall} (within 1.5 m)\n").format(**shown)  # fmt: skip
     print(text)
     if args.markdown:
         Path(args.markdown).write_text(text)

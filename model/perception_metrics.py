@@ -52,13 +52,15 @@ class PerceptionMeter:
         self.map_found += int(found.sum())
         self.map_gts += len(gt_pts)
 
-    def summary(self) -> dict[str, float]:
-        def ratio(a: int, b: int) -> float:
-            return a / b if b else float("nan")
+    def summary(self) -> dict[str, float | None]:
+        """None where a score is undefined (nothing detected or labelled): JSON has no NaN."""
+
+        def ratio(a: int, b: int) -> float | None:
+            return a / b if b else None
 
         return {
             "agent_precision": ratio(self.hits, self.dets), "agent_recall": ratio(self.hits, self.gts),
             "agent_detections": self.dets, "agents": self.gts,
-            "map_chamfer_m": float(np.mean(self.chamfer)) if self.chamfer else float("nan"),
+            "map_chamfer_m": float(np.mean(self.chamfer)) if self.chamfer else None,
             "map_recall": ratio(self.map_found, self.map_gts), "map_elements": self.map_gts,
         }  # fmt: skip

@@ -47,3 +47,16 @@ def test_perfect_and_displaced():
     s = meter.summary()
     assert s["agent_precision"] == 0.0 and s["agent_recall"] == 0.0 and s["agent_detections"] == 1
     assert abs(s["map_chamfer_m"] - 1.0) < 0.05 and s["map_recall"] == 1.0
+
+
+def test_nothing_predicted_is_undefined_not_nan():
+    """Blank cameras can leave no element above the score: the scores are None (null in JSON,
+    which has no NaN), and recall is still a number."""
+    out, labels = frame()
+    out["agent_logits"][:] = -BIG
+    out["map_logits"][:] = -BIG
+    meter = PerceptionMeter()
+    meter.add(out, labels)
+    s = meter.summary()
+    assert s["agent_precision"] is None and s["map_chamfer_m"] is None
+    assert s["agent_recall"] == 0.0 and s["map_recall"] == 0.0
