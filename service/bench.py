@@ -5,8 +5,10 @@ For each model and two kinds of frame (model-size PNGs, camera-size 1600x900 JPE
 from ``examples/frame0``): p50/p99 of the very same frame planned by ONNX Runtime alone (decoded
 once, then ``session.run``), then p50/p99 of ``POST /plan`` over HTTP from one sequential client
 against a real ``dima-serve`` process started with the same threads; their ratio, and the
-server's own breakdown (decode, queue, inference) from the responses. The two halves run one
-after the other, never at once: on two cores they would skew each other.
+server's own breakdown (decode, queue, inference) from the responses. A third row per model
+posts the decoded tensors themselves to ``/v2/models/{name}/infer`` (KServe V2 with the binary
+tensor extension: no image codec on either side), against the same ``session.run``. The two
+halves run one after the other, never at once: on two cores they would skew each other.
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ from service.planning import decode_frames
 from service.schemas import PlanMeta
 
 EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "frame0"
+V2 = "tensors, /v2 infer"
 
 
 def camera_frames(folder: Path = EXAMPLE) -> dict[str, bytes]:
@@ -52,11 +55,13 @@ def percentiles(seconds: list[float]) -> tuple[float, float]:
     return float(np.percentile(seconds, 50) * 1e3), float(np.percentile(seconds, 99) * 1e3)
 
 
-def ort_alone(model: ServedModel, frames: dict[str, bytes], meta: PlanMeta, runs: int) -> list[float]:
-    """Seconds per ``session.run`` of the decoded frame, after a warm-up; the service's own feed."""
+def decoded(model: ServedModel, frames: dict[str, bytes], meta: PlanMeta) -> PlanInput:
     images, ego2img = decode_frames(model, frames, meta)
-    status = np.asarray(meta.ego_status, np.float32)
-    item = PlanInput(images, ego2img, meta.command_index, status, None)
+    return PlanInput(images, ego2img, meta.command_index, np.asarray(meta.ego_status, np.float32), None)
+
+
+def ort_alone(model: ServedModel, item: PlanInput, runs: int) -> list[float]:
+    """Seconds per ``session.run`` of the decoded frame, after a warm-up; the service's own feed."""
     for _ in range(5):
         model.run([item])
     times = []
@@ -117,6 +122,36 @@ def over_http(url: str, model: str, frames: dict[str, bytes], meta: PlanMeta, ru
     return {"times": times, "server_ms": med}
 
 
+def v2_body(feed: dict[str, np.ndarray]) -> tuple[bytes, dict[str, str]]:
+    """A binary-tensor V2 request (Triton's extension, as ``tritonclient.http`` sends it) asking
+    for the trajectory alone."""
+    dtypes = {np.dtype(np.uint8): "UINT8", np.dtype(np.float32): "FP32", np.dtype(np.int64): "INT64"}
+    inputs = [{"name": k, "shape": list(v.shape), "datatype": dtypes[v.dtype],
+               "parameters": {"binary_data_size": v.nbytes}} for k, v in feed.items()]  # fmt: skip
+    head = json.dumps({"inputs": inputs, "outputs": [{"name": "trajectory"}]}).encode()
+    body = head + b"".join(np.ascontiguousarray(v).tobytes() for v in feed.values())
+    headers = {"Inference-Header-Content-Length": str(len(head)), "Content-Type": "application/octet-stream"}
+    return body, headers
+
+
+def over_v2(url: str, model: str, feed: dict[str, np.ndarray], runs: int) -> dict:
+    """Client-side seconds per V2 infer of the raw tensors (one connection, kept alive)."""
+    import httpx
+
+    body, headers = v2_body(feed)
+    times = []
+    with httpx.Client(base_url=url, timeout=30) as client:
+        for i in tqdm(range(runs + 5), desc=f"V2 {model}", unit="req", leave=False):
+            t = time.perf_counter()
+            r = client.post(f"/v2/models/{model}/infer", content=body, headers=headers)
+            took = time.perf_counter() - t
+            if r.status_code != 200:
+                raise RuntimeError(f"/v2 infer answered {r.status_code}: {r.text[:300]}")
+            if i >= 5:
+                times.append(took)
+    return {"times": times, "server_ms": None}
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m service.bench", description=__doc__.split("\n")[0])
     p.add_argument("--model_dir", type=Path, default=Path("artifacts"))
@@ -137,12 +172,18 @@ def main(argv: list[str] | None = None) -> int:
         model = ServedModel(args.model_dir / name, args.threads)
         for kind, frames in (("png model-size", model_size_pngs(cameras, model.image_size)),
                              ("jpeg 1600x900", cameras)):  # fmt: skip
-            cases[name, kind] = {"frames": frames, "ort": ort_alone(model, frames, meta, args.runs)}
+            item = decoded(model, frames, meta)
+            cases[name, kind] = {"frames": frames, "ort": ort_alone(model, item, args.runs)}
+        # the model-size frame again, as the tensors a V2 client sends
+        cases[name, V2] = {"feed": model.feed([item]), "ort": ort_alone(model, item, args.runs)}
         del model
     proc, url = start_server(args.model_dir, args.models, args.threads)
     try:
-        for (name, _kind), case in cases.items():
-            case |= over_http(url, name, case["frames"], meta, args.runs)
+        for (name, kind), case in cases.items():
+            if kind == V2:
+                case |= over_v2(url, name, case["feed"], args.runs)
+            else:
+                case |= over_http(url, name, case["frames"], meta, args.runs)
     finally:
         proc.terminate()
         proc.wait(10)
@@ -157,8 +198,9 @@ def main(argv: list[str] | None = None) -> int:
         s = case["server_ms"]
         rows.append({"model": name, "frames": kind, "ort_p50_ms": o50, "ort_p99_ms": o99, "http_p50_ms": h50,
                      "http_p99_ms": h99, "ratio_p50": h50 / o50, "server_ms": s})  # fmt: skip
+        inside = "-" if s is None else f"{s['decode_ms']:.1f} / {s['queue_ms']:.1f} / {s['inference_ms']:.1f}"
         print(f"| {name} | {kind} | {o50:.1f} / {o99:.1f} | {h50:.1f} / {h99:.1f} | {h50 / o50:.2f} "
-              f"| {s['decode_ms']:.1f} / {s['queue_ms']:.1f} / {s['inference_ms']:.1f} |")  # fmt: skip
+              f"| {inside} |")  # fmt: skip
     if args.json:
         args.json.write_text(json.dumps({"threads": args.threads, "runs": args.runs, "rows": rows}, indent=1))
     return 0

@@ -71,7 +71,11 @@ class ServedModel:
 
     def run(self, frames: list[PlanInput]) -> list[dict[str, np.ndarray]]:
         """Plan a batch: one dict of output arrays (batch axis dropped) per frame, in order."""
-        b = len(frames)
+        out = dict(zip(self.outputs, self.session.run(None, self.feed(frames)), strict=True))
+        return [{k: v[i] for k, v in out.items()} for i in range(len(frames))]
+
+    def feed(self, frames: list[PlanInput]) -> dict[str, np.ndarray]:
+        """The graph's inputs for a batch of frames (what a KServe V2 client would send)."""
         feed = {
             "images": np.stack([f.images for f in frames]).transpose(0, 1, 4, 2, 3),  # [B, 6, 3, H, W]
             "ego2img": np.stack([f.ego2img for f in frames]).astype(np.float32),
@@ -84,8 +88,7 @@ class ServedModel:
             feed["prev_bev"] = np.stack([zeros if f.prev_bev is None else f.prev_bev for f in frames])
             feed["has_prev"] = np.array([float(f.prev_bev is not None) for f in frames], np.float32)
         feed["images"] = np.ascontiguousarray(feed["images"])
-        out = dict(zip(self.outputs, self.session.run(None, {k: feed[k] for k in self.inputs}), strict=True))
-        return [{k: v[i] for k, v in out.items()} for i in range(b)]
+        return {k: feed[k] for k in self.inputs}
 
     def warmup(self, runs: int) -> None:
         h, w = self.image_size
