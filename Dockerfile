@@ -14,6 +14,7 @@ RUN pip install ".[serve]" && useradd --create-home --uid 10001 dima
 # the served models: manifest.json, planner.onnx and, where quantisation paid, planner.int8.onnx
 # (DIMA_INT8=true serves it); checkpoints stay out of the image
 COPY artifacts/tiny/manifest.json artifacts/tiny/planner.onnx artifacts/tiny/planner.int8.onnx ./artifacts/tiny/
+COPY artifacts/base/manifest.json artifacts/base/planner.onnx artifacts/base/planner.int8.onnx ./artifacts/base/
 
 USER dima
 EXPOSE 8000

@@ -34,7 +34,7 @@ $(SERVE_STAMP): pyproject.toml
 	touch $@
 
 serve: $(SERVE_STAMP)
-	$(VENV)/bin/dima-serve --model_dir artifacts --models '["tiny"]' --port 8000
+	$(VENV)/bin/dima-serve --model_dir artifacts --models '["tiny","base"]' --port 8000
 
 data: $(STAMP)
 	$(PY) -m model.world generate --split train --out data/world

@@ -16,7 +16,7 @@ class Settings(BaseSettings):
     model_config = SettingsConfigDict(env_prefix="DIMA_", cli_parse_args=False, protected_namespaces=())
 
     model_dir: Path = Field(Path("artifacts"), description="the model repository: one folder per model")
-    models: list[str] = Field(["tiny"], description="which model folders to load (Base joins once shipped)")
+    models: list[str] = Field(["tiny", "base"], description="which model folders to load")
     default_model: str = Field("tiny", description="served when a request names no model")
     host: str = Field("127.0.0.1", description="bind address")
     port: int = Field(8000, ge=0, le=65535, description="bind port (0: any free port)")
