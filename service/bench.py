@@ -31,6 +31,7 @@ from model.world.camera import CAMERAS
 from service.models import PlanInput, ServedModel
 from service.planning import decode_frames
 from service.schemas import PlanMeta
+from service.tensors import DTYPES
 
 EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "frame0"
 V2 = "tensors, /v2 infer"
@@ -125,8 +126,7 @@ def over_http(url: str, model: str, frames: dict[str, bytes], meta: PlanMeta, ru
 def v2_body(feed: dict[str, np.ndarray]) -> tuple[bytes, dict[str, str]]:
     """A binary-tensor V2 request (Triton's extension, as ``tritonclient.http`` sends it) asking
     for the trajectory alone."""
-    dtypes = {np.dtype(np.uint8): "UINT8", np.dtype(np.float32): "FP32", np.dtype(np.int64): "INT64"}
-    inputs = [{"name": k, "shape": list(v.shape), "datatype": dtypes[v.dtype],
+    inputs = [{"name": k, "shape": list(v.shape), "datatype": DTYPES[v.dtype.name],
                "parameters": {"binary_data_size": v.nbytes}} for k, v in feed.items()]  # fmt: skip
     head = json.dumps({"inputs": inputs, "outputs": [{"name": "trajectory"}]}).encode()
     body = head + b"".join(np.ascontiguousarray(v).tobytes() for v in feed.values())
@@ -170,11 +170,13 @@ def main(argv: list[str] | None = None) -> int:
     cases: dict[tuple[str, str], dict] = {}
     for name in args.models:
         model = ServedModel(args.model_dir / name, args.threads)
+        items = {}
         for kind, frames in (("png model-size", model_size_pngs(cameras, model.image_size)),
                              ("jpeg 1600x900", cameras)):  # fmt: skip
-            item = decoded(model, frames, meta)
+            items[kind] = item = decoded(model, frames, meta)
             cases[name, kind] = {"frames": frames, "ort": ort_alone(model, item, args.runs)}
-        # the model-size frame again, as the tensors a V2 client sends
+        # the model-size PNG frame again, as the tensors a V2 client sends
+        item = items["png model-size"]
         cases[name, V2] = {"feed": model.feed([item]), "ort": ort_alone(model, item, args.runs)}
         del model
     proc, url = start_server(args.model_dir, args.models, args.threads)
