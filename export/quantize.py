@@ -128,7 +128,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{args.data} has no train/ and val/ splits (run make data)", file=sys.stderr)
         return 2
     planner, _ = load_model(ckpt)
-    level = json.loads((args.model / "manifest.json").read_text())["export"]["opt_level"]
+    manifest = json.loads((args.model / "manifest.json").read_text())
+    level = manifest["export"]["opt_level"]
     with tempfile.TemporaryDirectory() as tmp:
         raw = export_onnx(planner, Path(tmp) / "raw.onnx")
         float_sess = session(served, threads=args.threads, level="all")  # as the service opens it
@@ -144,7 +145,6 @@ def main(argv: list[str] | None = None) -> int:
         cost = quality["int8"]["l2_ave_all"] / quality["float"]["l2_ave_all"] - 1
         faster = latency["int8"] < latency["float"]
         kept = faster and cost <= L2_BUDGET
-        manifest = json.loads((args.model / "manifest.json").read_text())
         manifest["files"].pop(INT8, None)
         manifest.pop("int8", None)
         (args.model / INT8).unlink(missing_ok=True)

@@ -44,31 +44,24 @@ def rig_ego2img(h: int, w: int) -> np.ndarray:
     return e2i
 
 
-def decode_camera(model: ServedModel, cam: str, data: bytes) -> tuple[np.ndarray, tuple[int, int]]:
-    """One camera's bytes -> (uint8 [H, W, 3] at the model's size, the frame's own (H, W))."""
-    try:
-        return decode_frame(data, model.image_size)
-    except FrameError as err:
-        raise ApiError(422, "bad_image", f"{cam}: {err}") from None
-
-
-def stack_frames(
-    model: ServedModel, decoded: list[tuple[np.ndarray, tuple[int, int]]], meta: PlanMeta
-) -> tuple[np.ndarray, np.ndarray]:
-    """The six decoded cameras -> images uint8 [6, H, W, 3], ego2img [6, 4, 4] for that size."""
-    sizes = {src for _, src in decoded}
-    if len(sizes) != 1:
-        raise ApiError(422, "mixed_sizes", f"all cameras must send one image size, got {sorted(sizes)}")
-    src_hw = decoded[0][1]
-    e2i = np.asarray(meta.ego2img, np.float32) if meta.ego2img is not None else rig_ego2img(*src_hw)
-    return np.stack([img for img, _ in decoded]), scale_ego2img(e2i, src_hw, model.image_size)
-
-
 def decode_frames(
     model: ServedModel, frames: dict[str, bytes], meta: PlanMeta
 ) -> tuple[np.ndarray, np.ndarray]:
-    """All six cameras, in the calling thread (a decode-pool thread when serving)."""
-    return stack_frames(model, [decode_camera(model, cam, frames[cam]) for cam in CAMERAS], meta)
+    """All six cameras, in the calling thread (a decode-pool thread when serving) -> images uint8
+    [6, H, W, 3] at the model's size, ego2img [6, 4, 4] for that size."""
+    images, sizes = [], set()
+    for cam in CAMERAS:
+        try:
+            img, src = decode_frame(frames[cam], model.image_size)
+        except FrameError as err:
+            raise ApiError(422, "bad_image", f"{cam}: {err}") from None
+        images.append(img)
+        sizes.add(src)
+    if len(sizes) != 1:
+        raise ApiError(422, "mixed_sizes", f"all cameras must send one image size, got {sorted(sizes)}")
+    (src_hw,) = sizes
+    e2i = np.asarray(meta.ego2img, np.float32) if meta.ego2img is not None else rig_ego2img(*src_hw)
+    return np.stack(images), scale_ego2img(e2i, src_hw, model.image_size)
 
 
 async def plan(
