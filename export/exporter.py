@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from export.graph import OUTPUT_NAMES, PlanGraph, example_inputs
+from export.graph import PlanGraph, example_inputs, output_names
 from model.planner import Planner
 
 PARITY_TOL_M = 1e-3  # trajectory, metres: what the issue holds us to
@@ -29,7 +29,7 @@ def export_onnx(planner: Planner, path: str | Path) -> Path:
     with warnings.catch_warnings(), quiet[0], quiet[1]:
         warnings.simplefilter("ignore")  # the exporter's chatter: torchvision ops, constant folding
         torch.onnx.export(graph, (), path, kwargs=inputs, dynamo=True, input_names=list(inputs),
-                          output_names=list(OUTPUT_NAMES), dynamic_shapes=dynamic, optimize=True,
+                          output_names=list(output_names(planner)), dynamic_shapes=dynamic, optimize=True,
                           external_data=False)  # fmt: skip
     return path
 
@@ -75,9 +75,9 @@ def parity(planner: Planner, path: str | Path) -> dict[str, float]:
     for batch in (1, 3):
         for with_prev in (False, True) if planner.cfg.temporal else (False,):
             inputs = example_inputs(planner, batch=batch, seed=batch, with_prev=with_prev)
-            ref = dict(zip(OUTPUT_NAMES, graph(**inputs), strict=True))
+            ref = dict(zip(output_names(planner), graph(**inputs), strict=True))
             feed = {k: v.numpy() for k, v in inputs.items()}
-            got = dict(zip(OUTPUT_NAMES, sess.run(None, feed), strict=True))
+            got = dict(zip(output_names(planner), sess.run(None, feed), strict=True))
             case = f"batch{batch}/{'prev' if with_prev else 'first'}"
             for name in ("trajectory", "bev"):
                 out[f"{case}/{name}"] = float(np.abs(got[name] - ref[name].numpy()).max())

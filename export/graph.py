@@ -1,7 +1,9 @@
 """The planner as the ONNX graph of DESIGN §6 sees it: named inputs in, a fixed tuple of outputs.
 
 Which inputs exist follows the config (``ego_status`` only for the "+" variants, ``prev_bev`` and
-``has_prev`` only when temporal), so a served model is never fed a tensor it ignores.
+``has_prev`` only when temporal), so a served model is never fed a tensor it ignores; with
+odometry the graph also returns ``ego_motion``, what the cameras say the ego did since the
+previous frame.
 """
 
 from __future__ import annotations
@@ -24,7 +26,15 @@ OUTPUTS: tuple[tuple[str, str], ...] = (
     ("map_logits", "map_logits"),
     ("map_points", "map_points"),
 )
-OUTPUT_NAMES = tuple(name for name, _ in OUTPUTS)
+ODOMETRY_OUTPUT = ("ego_motion", "ego_motion")
+
+
+def outputs(planner: Planner) -> tuple[tuple[str, str], ...]:
+    return (*OUTPUTS, ODOMETRY_OUTPUT) if planner.odometry is not None else OUTPUTS
+
+
+def output_names(planner: Planner) -> tuple[str, ...]:
+    return tuple(name for name, _ in outputs(planner))
 
 
 def input_names(planner: Planner) -> tuple[str, ...]:
@@ -38,11 +48,12 @@ def input_names(planner: Planner) -> tuple[str, ...]:
 
 
 class PlanGraph(nn.Module):
-    """forward(**inputs named by ``input_names``) -> the tensors of ``OUTPUT_NAMES``, in order."""
+    """forward(**inputs named by ``input_names``) -> the tensors of ``output_names``, in order."""
 
     def __init__(self, planner: Planner):
         super().__init__()
         self.planner = planner.eval()
+        self.keys = tuple(key for _, key in outputs(planner))
 
     def forward(
         self,
@@ -54,7 +65,7 @@ class PlanGraph(nn.Module):
         has_prev: Tensor | None = None,
     ) -> tuple[Tensor, ...]:
         out = self.planner(images, ego2img, command, ego_status, prev_bev, has_prev)
-        return tuple(out[key] for _, key in OUTPUTS)
+        return tuple(out[key] for key in self.keys)
 
 
 def example_inputs(
@@ -72,7 +83,7 @@ def example_inputs(
         "ego2img": torch.from_numpy(CameraRig.build(h, w).ego2img)[None].repeat(batch, 1, 1, 1),
         "command": torch.arange(batch) % 3,
         "ego_status": torch.rand(batch, 3, generator=g) * torch.tensor([15.0, 2.0, 0.2]),
-        "prev_bev": torch.randn(batch, cfg.dim, *cfg.bev_size, generator=g),
+        "prev_bev": torch.randn(batch, *planner.state_shape, generator=g),
         "has_prev": torch.full((batch,), float(with_prev)),
     }
     return {k: inputs[k] for k in input_names(planner)}

@@ -6,7 +6,7 @@ import hashlib
 import json
 from pathlib import Path
 
-from export.graph import OUTPUT_NAMES, input_names
+from export.graph import input_names, output_names
 from model.planner import Planner
 from model.world.camera import CAMERAS
 from model.world.classes import AGENT_CLASSES, COMMANDS, MAP_CLASSES
@@ -28,17 +28,17 @@ def tensor_specs(planner: Planner) -> tuple[list[dict], list[dict]]:
     qa, qm, t = cfg.agent_queries, cfg.map_queries, cfg.waypoints
     shapes = {
         "images": [6, 3, h, w], "ego2img": [6, 4, 4], "command": [], "ego_status": [3],
-        "prev_bev": [cfg.dim, nx, ny], "has_prev": [],
-        "trajectory": [t, 2], "trajectories": [cfg.modes, t, 2], "bev": [cfg.dim, nx, ny],
+        "prev_bev": list(planner.state_shape), "has_prev": [],
+        "trajectory": [t, 2], "trajectories": [cfg.modes, t, 2], "bev": list(planner.state_shape),
         "agent_logits": [qa, len(AGENT_CLASSES)], "agent_boxes": [qa, 8], "agent_vel": [qa, 2],
         "agent_future": [qa, t, 2], "map_logits": [qm, len(MAP_CLASSES)],
-        "map_points": [qm, cfg.map_points, 2],
+        "map_points": [qm, cfg.map_points, 2], "ego_motion": [2],
     }  # fmt: skip
 
     def spec(name: str) -> dict:
         return {"name": name, "dtype": _DTYPES.get(name, "float32"), "shape": ["batch", *shapes[name]]}
 
-    return [spec(n) for n in input_names(planner)], [spec(n) for n in OUTPUT_NAMES]
+    return [spec(n) for n in input_names(planner)], [spec(n) for n in output_names(planner)]
 
 
 def build_manifest(

@@ -51,7 +51,7 @@ def stream_feeds(planner: Planner, reader: WorldReader, limit: int, sess):
                 "ego2img": s["ego2img"][None].astype(np.float32),
                 "command": np.array([s["command"]], np.int64),
                 "ego_status": s["ego_status"][None].astype(np.float32),
-                "prev_bev": np.zeros((1, cfg.dim, *cfg.bev_size), np.float32) if prev is None else prev,
+                "prev_bev": np.zeros((1, *planner.state_shape), np.float32) if prev is None else prev,
                 "has_prev": np.array([0.0 if prev is None else 1.0], np.float32),
             }
             feed = {k: feed[k] for k in names}

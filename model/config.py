@@ -26,6 +26,7 @@ class LossWeights:
     map_points: float = 0.5
     bev_agents: float = 1.0  # dense auxiliary heads: they make the BEV features converge fast
     bev_map: float = 1.0
+    ego_motion: float = 1.0  # visual odometry against the ego's own track (it tunes a temperature)
 
 
 @dataclass(frozen=True)
@@ -48,6 +49,8 @@ class PlannerConfig:
     use_ego_status: bool = False  # the paper's "+" variants
     temporal: bool = True
     prev_bev_drop: float = 0.5  # training: chance the previous BEV is withheld
+    odometry: bool = False  # visual odometry from the ground (model/odometry.py, --odometry); needs temporal
+    ground_res: float = 0.5  # m, the odometry's ground map; must divide the BEV cell
     weights: LossWeights = field(default_factory=LossWeights)
 
     def to_dict(self) -> dict:

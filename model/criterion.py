@@ -15,6 +15,7 @@ from torch import Tensor, nn
 
 from model.config import LossWeights, PlannerConfig
 from model.matcher import AgentMatcher, MapMatcher
+from model.odometry import motion_target
 from model.planner import RANGE_X, RANGE_Y
 
 SAFE_DIST = 3.0  # m, waypoint-to-agent-centre distance below which the collision constraint acts
@@ -174,6 +175,14 @@ class Criterion(nn.Module):
             "bev_map": F.binary_cross_entropy_with_logits(out["bev_map_logits"], map_t),
         }
 
+    def odometry_losses(self, out: dict[str, Tensor], batch: dict[str, Tensor]) -> dict[str, Tensor]:
+        """L1 of the estimated ego motion (yaw change weighted x10: 0.1 rad ~ 1 m at 10 m) over the
+        frames that had their previous frame (``prev_used`` [B], set by the training step)."""
+        used = batch["prev_used"].float()  # [B]
+        err = (out["ego_motion"] - motion_target(batch["ego_history"])).abs()  # [B, 2]
+        err = err[:, 0] + 10.0 * err[:, 1]
+        return {"ego_motion": (err * used).sum() / used.sum().clamp(min=1.0)}
+
     def forward(self, out: dict[str, Tensor], batch: dict[str, Tensor]) -> dict[str, Tensor]:
         """All losses, unweighted: a dict of scalars keyed like ``LossWeights``' fields."""
         return {
@@ -181,6 +190,7 @@ class Criterion(nn.Module):
             **self.agent_losses(out, batch),
             **self.map_losses(out, batch),
             **self.bev_losses(out, batch),
+            **(self.odometry_losses(out, batch) if "ego_motion" in out else {}),
         }
 
     def total(self, losses: dict[str, Tensor]) -> Tensor:

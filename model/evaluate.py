@@ -22,6 +22,7 @@ from tqdm import tqdm
 from model.admlp import ADMLP
 from model.checkpoint import load_model
 from model.metrics import PROTOCOLS, agent_boxes_future, constant_velocity, metric_table, planning_metrics
+from model.odometry import motion_target
 from model.perception_metrics import PerceptionMeter
 from model.planner import Planner
 from model.world.classes import TAGS
@@ -59,17 +60,19 @@ def predict_planner(
     batch_size: int = 16,
     blank: bool = False,
     meter: PerceptionMeter | None = None,
+    motion: np.ndarray | None = None,
 ) -> np.ndarray:
     """Stream every scene through the planner, ``batch_size`` scenes at a time -> [N, 6, 2];
-    ``meter`` (optional) scores the perception heads on the way."""
+    ``meter`` (optional) scores the perception heads on the way; ``motion`` [N, 2] (optional,
+    NaN-filled) receives the odometry's ego motion for every frame that had a previous one."""
     model.eval()
     pred = np.zeros((len(reader), 6, 2), np.float32)
     chains = scene_chains(reader)
-    zeros = torch.zeros(model.cfg.dim, *model.cfg.bev_size)  # stands in where there is no previous frame
+    zeros = torch.zeros(model.state_shape)  # stands in where there is no previous frame
     bar = tqdm(total=len(reader), unit="frame", desc=f"{model.cfg.name} planner", smoothing=0.1)
     for c0 in range(0, len(chains), batch_size):
         group = chains[c0 : c0 + batch_size]
-        state: dict[int, torch.Tensor] = {}  # chain -> its previous frame's bev_state [C, nx, ny]
+        state: dict[int, torch.Tensor] = {}  # chain -> its previous frame's bev_state [*state_shape]
         for t in range(max(len(c) for c in group)):
             live = [g for g, c in enumerate(group) if t < len(c)]
             idx = [group[g][t] for g in live]
@@ -87,6 +90,9 @@ def predict_planner(
                 has_prev,
             )
             pred[idx] = out["trajectory"].numpy()
+            if motion is not None and "ego_motion" in out:
+                seen = has_prev.numpy() > 0
+                motion[np.asarray(idx)[seen]] = out["ego_motion"].numpy()[seen]
             if meter is not None:
                 heads = {k: out[k].numpy() for k in PERCEPTION_KEYS}
                 for k, i in enumerate(idx):
@@ -141,6 +147,20 @@ def evaluate(predictions: dict[str, np.ndarray], labels: dict, groups: dict[str,
     return results
 
 
+def odometry_errors(motion: np.ndarray, labels: dict) -> dict | None:
+    """How far the odometry's ego motion [N, 2] (NaN: not estimated) is from the ego's own track:
+    arc length in m, yaw change in rad, as median, mean and 90th percentile; None if it never ran."""
+    seen = ~np.isnan(motion[:, 0])
+    if not seen.any():
+        return None
+    err = np.abs(motion[seen] - motion_target(torch.from_numpy(labels["ego_history"][seen])).numpy())
+
+    def stats(e: np.ndarray) -> dict:
+        return {"median": float(np.median(e)), "mean": float(e.mean()), "p90": float(np.percentile(e, 90))}
+
+    return {"frames": int(seen.sum()), "arc_m": stats(err[:, 0]), "yaw_rad": stats(err[:, 1])}
+
+
 def markdown(results: dict, title: str) -> str:
     parts = [f"# {title}\n"]
     for name, row in results.items():
@@ -185,13 +205,16 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         predictions["AD-MLP"] = predict_ad_mlp(baseline, labels)
     meter = PerceptionMeter()
-    predictions[name] = predict_planner(model, reader, labels, args.batch_size, args.blank_cameras, meter)
+    motion = np.full((len(reader), 2), np.nan, np.float32)
+    predictions[name] = predict_planner(
+        model, reader, labels, args.batch_size, args.blank_cameras, meter, motion
+    )
     results = evaluate(predictions, labels, subsets(reader, args.split))
     perception = meter.summary()
     report = {
         "model": model.cfg.name, "checkpoint": str(args.checkpoint), "step": state.get("step"),
         "split": args.split, "blank_cameras": args.blank_cameras, "image_size": list(reader.image_size),
-        "results": results, "perception": perception,
+        "results": results, "perception": perception, "odometry": odometry_errors(motion, labels),
     }  # fmt: skip
     text = markdown(results, f"{name}, {args.split} split, step {state.get('step')}")
     shown = {k: "n/a" if v is None else f"{v:.2f}" for k, v in perception.items()}  # n/a: none predicted
@@ -199,6 +222,10 @@ def main(argv: list[str] | None = None) -> int:
     text += ("\nPerception heads (score >= 0.3): agents precision {agent_precision}, recall "
              "{agent_recall} (within 2 m, same class); map Chamfer {map_chamfer_m}, recall "
              "{map_recall} (within 1.5 m)\n").format(**shown)  # fmt: skip
+    if (odo := report["odometry"]) is not None:
+        text += (f"Odometry ({odo['frames']} frames with a previous one): arc error median "
+                 f"{odo['arc_m']['median']:.2f} m, 90th percentile {odo['arc_m']['p90']:.2f} m; "
+                 f"yaw error median {odo['yaw_rad']['median']:.3f} rad\n")  # fmt: skip
     print(text)
     if args.markdown:
         Path(args.markdown).write_text(text)

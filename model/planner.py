@@ -1,10 +1,11 @@
 """The vision planner (the VAD-style branch of DiMA that plans at inference), top to bottom:
 
     images (6 views) --backbone--> image features --lift (ego2img, grid_sample)--> BEV
+    images (6 views) --ground map, against the previous frame's--> ego motion (model/odometry.py)
     BEV (+ previous BEV) --encoder--> BEV tokens B
     agent queries x B --decoder--> agent tokens A --heads--> boxes, classes, velocities, futures
     map queries   x B --decoder--> map tokens M   --heads--> polylines, classes
-    ego query x [A; M] --planning transformer--> E, P_vis --MLP--> 3 commands x 6 waypoints
+    ego query (+ ego motion) x [A; M] --planning transformer--> E, P_vis --MLP--> 3 commands x 6 waypoints
 
 Everything exports to ONNX: no custom ops, no data-dependent Python control flow in forward.
 """
@@ -16,6 +17,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from model.config import PlannerConfig
+from model.odometry import GroundOdometry
 
 RANGE_X, RANGE_Y = 30.0, 15.0  # perception range (DESIGN §3): x in [-30, 30], y in [-15, 15]
 NUM_CAMS = 6
@@ -150,6 +152,11 @@ class Planner(nn.Module):
         self.backbone = Backbone(cfg)
         self.lift = BevLifter(cfg)
         self.temporal = nn.Conv2d(2 * d + 1, d, 1) if cfg.temporal else None
+        if cfg.odometry and not cfg.temporal:
+            raise ValueError("odometry compares two frames: it needs temporal=True")
+        self.odometry = GroundOdometry(cfg) if cfg.odometry else None
+        # the motion (arc length m / 5, yaw change rad * 10), its correlation profile, has_prev
+        self.motion_embed = mlp(self.odometry.cue_size + 1, d) if cfg.odometry else None
         self.bev_encoder = nn.Sequential(*(Block(d, d, 1) for _ in range(cfg.bev_layers)))
         self.bev_agent_head = nn.Conv2d(d, AGENT_CLASSES, 1)  # dense auxiliary heads
         self.bev_map_head = nn.Conv2d(d, MAP_CLASSES, 1)
@@ -170,14 +177,25 @@ class Planner(nn.Module):
         for head in (self.agent_cls, self.map_cls, self.bev_agent_head):
             nn.init.constant_(head.bias, PRIOR_BIAS)  # focal-loss heads start at p = 0.01 (RetinaNet)
 
+    @property
+    def state_shape(self) -> tuple[int, int, int]:
+        """The stream state's shape without the batch axis (``bev_state``, the next frame's
+        ``prev_bev``): the BEV's C channels, then the packed ground map when there is odometry."""
+        extra = self.odometry.state_channels if self.odometry is not None else 0
+        return (self.cfg.dim + extra, *self.cfg.bev_size)
+
     def lift_bev(self, images: Tensor, ego2img: Tensor) -> Tensor:
-        """This frame's own BEV, before temporal fusion: images uint8 [B, 6, 3, H, W], ego2img
-        [B, 6, 4, 4] -> [B, C, nx, ny]. It is the state the next frame fuses (``prev_bev``), so a
-        stream and training see the same thing: one frame back, never a recursion."""
+        """This frame's own state, before temporal fusion: images uint8 [B, 6, 3, H, W], ego2img
+        [B, 6, 4, 4] -> [B, *state_shape] (the lifted BEV, then the ground map). It is what the
+        next frame fuses (``prev_bev``), so a stream and training see the same thing: one frame
+        back, never a recursion."""
         b = images.shape[0]
         h, w = images.shape[-2:]
         feats = self.backbone(images.reshape(b * NUM_CAMS, 3, h, w))  # [B*6, C, h/8, w/8]
-        return self.lift(feats, ego2img, (h, w))
+        bev = self.lift(feats, ego2img, (h, w))
+        if self.odometry is None:
+            return bev
+        return torch.cat([bev, self.odometry.ground_map(images, ego2img)], 1)
 
     def forward(
         self,
@@ -192,25 +210,30 @@ class Planner(nn.Module):
 
         images uint8 [B, 6, 3, H, W]; ego2img float [B, 6, 4, 4]; command int64 [B] (0 right,
         1 left, 2 straight); ego_status float [B, 3] (speed, accel, yaw rate; only if the config
-        uses it); prev_bev float [B, C, nx, ny] (the previous frame's ``bev_state``) with has_prev
-        float [B] (1 = use it).
+        uses it); prev_bev float [B, *state_shape] (the previous frame's ``bev_state``) with
+        has_prev float [B] (1 = use it).
 
         Returns: trajectory [B, 6, 2] (the commanded mode), trajectories [B, 3, 6, 2], p_vis [B, C]
         (penultimate planning features), the BEAM tokens bev_tokens [B, nx*ny, C], ego_tokens
         [B, 1, C], agent_tokens [B, Qa, C], map_tokens [B, Qm, C]; bev [B, C, nx, ny] (encoded);
-        bev_state [B, C, nx, ny] (the next frame's prev_bev); agent_logits [B, Qa, 6],
+        bev_state [B, *state_shape] (the next frame's prev_bev); with odometry ego_motion [B, 2]
+        (arc length m and yaw change rad since the previous frame); agent_logits [B, Qa, 6],
         agent_boxes [B, Qa, 8], agent_vel [B, Qa, 2], agent_future [B, Qa, 6, 2] (absolute, ego
         frame); map_logits [B, Qm, 3], map_points [B, Qm, P, 2]; bev_agent_logits [B, 6, nx, ny],
         bev_map_logits [B, 3, nx, ny].
         """
         cfg = self.cfg
         b = images.shape[0]
-        bev = bev_state = self.lift_bev(images, ego2img)  # [B, C, nx, ny]
+        d = cfg.dim
+        bev_state = self.lift_bev(images, ego2img)  # [B, *state_shape]
+        bev = bev_state[:, :d]  # [B, C, nx, ny]
         if self.temporal is not None:
             if prev_bev is None:
-                prev_bev, has_prev = torch.zeros_like(bev), torch.zeros(b, device=bev.device)
+                prev_bev, has_prev = torch.zeros_like(bev_state), torch.zeros(b, device=bev.device)
             keep = has_prev.float().view(b, 1, 1, 1)
-            bev = self.temporal(torch.cat([bev, prev_bev * keep, keep.expand(-1, 1, *bev.shape[-2:])], 1))
+            bev = self.temporal(
+                torch.cat([bev, prev_bev[:, :d] * keep, keep.expand(-1, 1, *bev.shape[-2:])], 1)
+            )
         bev = self.bev_encoder(bev)
         bev_tokens = bev.flatten(2).transpose(1, 2)  # [B, nx*ny, C]
         bev_pos = self.lift.pos.flatten(1).t().unsqueeze(0).expand(b, -1, -1)
@@ -228,6 +251,13 @@ class Planner(nn.Module):
         ego = self.ego_query.expand(b, -1, -1)
         if self.ego_status is not None:
             ego = ego + self.ego_status(ego_status).unsqueeze(1)
+        motion, seen = {}, torch.zeros_like(ego)
+        if self.odometry is not None:
+            motion = self.odometry(bev_state[:, d:], prev_bev[:, d:], has_prev)
+            scale_m = bev.new_tensor([0.2, 10.0])
+            cue = [motion["motion"] * scale_m, motion["profile"], has_prev.float()[:, None]]
+            seen = self.motion_embed(torch.cat(cue, 1)).unsqueeze(1)  # cue [B, 2 + S + T + 1] -> [B, 1, C]
+            ego = ego + seen
         scene = torch.cat([agent_tokens, map_tokens], 1)  # the ego attends agents and map
         scene_pos = torch.cat(
             [self.box_pos(centers / scale), self.maps.pos.unsqueeze(0).expand(b, -1, -1)], 1
@@ -235,11 +265,13 @@ class Planner(nn.Module):
         zero = torch.zeros_like(ego)
         for layer in self.plan_layers:
             ego = layer(ego, zero, scene, scene_pos)
-        p_vis = ego[:, 0]  # [B, C]: what DiMA distils into
+        # the motion again beside the head's input, where VAD feeds its planning head the ego status
+        p_vis = (ego + seen)[:, 0]  # [B, C]: what DiMA distils into
         trajectories = self.plan_head(p_vis).reshape(b, cfg.modes, cfg.waypoints, 2).cumsum(2)
         pick = command.long().view(b, 1, 1, 1).expand(-1, 1, cfg.waypoints, 2)
         trajectory = trajectories.gather(1, pick).squeeze(1)
-        return {
+        out = {"ego_motion": motion["motion"]} if motion else {}
+        return out | {
             "trajectory": trajectory,
             "trajectories": trajectories,
             "p_vis": p_vis,

@@ -57,7 +57,18 @@ def train_step(model, crit, batch: dict, cfg: Config, gen: torch.Generator) -> d
             prev_bev = core.lift_bev(batch["prev_images"], batch["ego2img"])
         has_prev = keep
     out = model(batch["images"], batch["ego2img"], batch["command"], batch["ego_status"], prev_bev, has_prev)
-    return crit(out, batch)
+    return crit(out, batch | {"prev_used": has_prev if has_prev is not None else torch.zeros(b)})
+
+
+def init_from(model: torch.nn.Module, path: str) -> None:
+    """Load the weights ``model`` shares (by name and shape) with the checkpoint at ``path``; say
+    which were new, so a fine-tune that silently started from scratch cannot pass unnoticed."""
+    theirs = torch.load(path, map_location="cpu", weights_only=False)["model"]
+    ours = model.state_dict()
+    shared = {k: v for k, v in theirs.items() if k in ours and ours[k].shape == v.shape}
+    model.load_state_dict(shared, strict=False)
+    new = sorted(k for k in ours if k not in shared)
+    print(f"init from {path}: {len(shared)} tensors loaded, new: {', '.join(new) or 'none'}", file=sys.stderr)
 
 
 def stop_requested(local: bool, distributed: bool) -> bool:
@@ -82,7 +93,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--workers", type=int, default=2, help="data-loading processes")
     p.add_argument("--checkpoint-minutes", type=float, default=5.0)
     p.add_argument("--ego-status", action="store_true", help="the paper's '+' variant")
+    p.add_argument("--odometry", action="store_true", help="with the visual odometry (model/odometry.py)")
     p.add_argument("--resume", action="store_true")
+    p.add_argument("--init-from", metavar="CKPT", help="a fine-tune: start from the weights shared with CKPT")
     p.add_argument("--minutes", type=float, default=None, help="stop (with a checkpoint) after this long")
     p.add_argument("--stop-at", type=int, default=None, help="stop (with a checkpoint) at this step")
     args = p.parse_args(argv)
@@ -98,8 +111,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{ckpt} exists: pass --resume to continue it, or choose another --out", file=sys.stderr)
         return 2
     cfg = MODELS[args.config]
-    if args.ego_status and isinstance(cfg, ADMLPConfig):
-        print("--ego-status is for the planners: AD-MLP always sees the ego status", file=sys.stderr)
+    if (args.ego_status or args.odometry) and isinstance(cfg, ADMLPConfig):
+        print("--ego-status and --odometry are for the planners, not AD-MLP", file=sys.stderr)
         return 2
     try:
         data = WorldDataset(args.data, "train", with_images=not isinstance(cfg, ADMLPConfig))
@@ -110,11 +123,15 @@ def main(argv: list[str] | None = None) -> int:
     torch.manual_seed(args.seed + rank)
     if args.ego_status:
         cfg = PlannerConfig.from_dict({**cfg.to_dict(), "use_ego_status": True, "name": cfg.name + "+"})
+    if args.odometry:
+        cfg = PlannerConfig.from_dict({**cfg.to_dict(), "odometry": True})
     step = 0
     if args.resume and ckpt.exists():
         state = torch.load(ckpt, map_location="cpu", weights_only=False)
         cfg = config_from(state)
     model, crit = build(cfg)
+    if args.init_from and step == 0 and not (args.resume and ckpt.exists()):
+        init_from(model, args.init_from)
     model = model.to(args.device)
     opt, sched = build_optimizer(model, args.lr, args.steps)
     if args.resume and ckpt.exists():

@@ -77,7 +77,9 @@ def draw_plan(res: dict, pred: dict, out_path: str, threshold: float = 0.3) -> N
     cam.axis("off")
     cam.legend(loc="lower right", fontsize=8)
     speed = float(res["ego_status"][0])
-    cam.set_title(f"CAM_FRONT · command {COMMANDS[int(res['command'])]} · {speed:.1f} m/s · "
+    # the odometry's reading beside the truth (arc per 0.5 s keyframe); zero for a first frame
+    seen = f" (odometry {float(pred['ego_motion'][0]) / 0.5:.1f})" if "ego_motion" in pred else ""
+    cam.set_title(f"CAM_FRONT · command {COMMANDS[int(res['command'])]} · {speed:.1f} m/s{seen} · "
                   f"{res.get('scenario', '?')}", fontsize=9)  # fmt: skip
 
     def plot(xy, *args, **kw):  # BEV axes: horizontal -y (left is left), vertical x (forward is up)

@@ -64,8 +64,9 @@ class ServedModel:
         self.name, self.version = m["name"], m["version"] + ("-int8" if int8 else "")
         self.image_size: tuple[int, int] = tuple(m["image_size"])
         self.uses_ego_status, self.temporal = m["uses_ego_status"], m["temporal"]
-        cfg = m["config"]
-        self.bev_shape = (cfg["dim"], *cfg["bev_size"])
+        # the stream state, as the graph declares it (the BEV, and with odometry the ground map)
+        specs = {spec["name"]: spec["shape"][1:] for spec in m["inputs"]}
+        self.bev_shape = tuple(specs.get("prev_bev", ()))
         self.default_ego2img = CameraRig.build(*self.image_size).ego2img
         self.waypoint_times = m["waypoint_times_s"]
 

@@ -15,7 +15,7 @@ from model.world.classes import AGENT_CLASSES, MAP_CLASSES
 from service.batcher import DeadlineExceeded, QueueFull
 from service.decode import FrameError, decode_frame, scale_ego2img
 from service.models import PlanInput, ServedModel
-from service.schemas import Agent, MapElement, PlanMeta, PlanResponse, Timing, Waypoint
+from service.schemas import Agent, EgoMotion, MapElement, PlanMeta, PlanResponse, Timing, Waypoint
 from service.state import ApiError, AppState
 
 INCLUDES = ("agents", "map")
@@ -109,6 +109,10 @@ async def plan(
         stream_id=meta.stream_id, used_previous_frame=prev is not None, batch_size=info.batch_size,
         timing=timing,
     )  # fmt: skip
+    if prev is not None and "ego_motion" in out:
+        dt = times[0]  # keyframes and waypoints share the 2 Hz clock (DESIGN §3)
+        arc, yaw = (float(v) for v in out["ego_motion"])
+        response.ego_motion = EgoMotion(speed_m_s=arc / dt, yaw_rate_rad_s=yaw / dt)
     if "agents" in include:
         dets = decode_agents(out["agent_logits"], out["agent_boxes"], out["agent_vel"], out["agent_future"])
         response.agents = [Agent(**(d | {"cls": AGENT_CLASSES[d["cls"]]})) for d in dets]

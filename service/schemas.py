@@ -26,7 +26,7 @@ class PlanMeta(BaseModel):
     )
     stream_id: str | None = Field(
         None, min_length=1, max_length=128,
-        description="one id per vehicle: consecutive frames fuse the previous frame's BEV",
+        description="one id per vehicle: consecutive keyframes (2 Hz, as trained) fuse the previous BEV",
     )  # fmt: skip
     ego2img: list[list[list[float]]] | None = Field(
         None, description="6 x 4 x 4 projections for the sent image size, in camera order (default: the rig)"
@@ -79,6 +79,11 @@ class Timing(BaseModel):
     total_ms: float = Field(description="in the server, from request to response")
 
 
+class EgoMotion(BaseModel):
+    speed_m_s: float = Field(description="the ego's speed since the previous keyframe, as the cameras see it")
+    yaw_rate_rad_s: float = Field(description="its yaw rate over the same interval, positive to the left")
+
+
 class Agent(BaseModel):
     score: float
     cls: str = Field(description="car, truck, bus, pedestrian, cyclist or barrier")
@@ -103,6 +108,9 @@ class PlanResponse(BaseModel):
     used_previous_frame: bool = Field(description="whether the stream's previous BEV was fused")
     batch_size: int = Field(description="requests that shared this inference call")
     timing: Timing
+    ego_motion: EgoMotion | None = Field(
+        None, description="visual odometry; null for a stream's first frame or a model without odometry"
+    )
     agents: list[Agent] | None = None
     map: list[MapElement] | None = None
 

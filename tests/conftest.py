@@ -33,11 +33,12 @@ def make_world(tmp_path_factory):
 
 @pytest.fixture(scope="session")
 def model_repo(tmp_path_factory):
-    """``tiny`` (temporal, vision only) and ``base`` (the "+" variant: it needs the ego status),
-    both at 32x48, exported with ``python -m export``."""
+    """``tiny`` (temporal, vision only, with the visual odometry) and ``base`` (the "+" variant:
+    it needs the ego status), both at 32x48, exported with ``python -m export``."""
     root = tmp_path_factory.mktemp("artifacts")
     small = replace(TINY, image_size=(32, 48))
-    for name, cfg in (("tiny", small), ("base", replace(small, name="base", use_ego_status=True))):
+    tiny, base = replace(small, odometry=True), replace(small, name="base", use_ego_status=True)
+    for name, cfg in (("tiny", tiny), ("base", base)):
         torch.manual_seed(0)
         ckpt = root / f"{name}.pt"
         save_checkpoint(ckpt, cfg, Planner(cfg), step=1)

@@ -12,7 +12,7 @@ import torch
 
 from export.__main__ import main
 from export.exporter import PARITY_TOL_M, export_onnx, parity, session
-from export.graph import OUTPUT_NAMES, PlanGraph, example_inputs, input_names
+from export.graph import PlanGraph, example_inputs, input_names, output_names
 from export.manifest import sha256
 from model.checkpoint import save_checkpoint
 from model.config import TINY
@@ -23,8 +23,10 @@ SMALL = replace(TINY, image_size=(32, 48))
 
 @pytest.fixture(scope="module")
 def exported(tmp_path_factory):
+    """With the visual odometry, so its ops (grid_sample of the ground map, the correlation) are
+    held to parity too."""
     torch.manual_seed(0)
-    planner = Planner(SMALL).eval()
+    planner = Planner(replace(SMALL, odometry=True)).eval()
     path = export_onnx(planner, tmp_path_factory.mktemp("onnx") / "planner.onnx")
     return planner, path
 
@@ -43,7 +45,8 @@ def test_graph_has_dynamic_batch_and_uint8_images(exported):
     inputs = {i.name: i for i in sess.get_inputs()}
     assert tuple(inputs) == input_names(planner) == ("images", "ego2img", "command", "prev_bev", "has_prev")
     assert inputs["images"].type == "tensor(uint8)" and inputs["images"].shape[0] == "batch"
-    assert tuple(o.name for o in sess.get_outputs()) == OUTPUT_NAMES
+    assert tuple(o.name for o in sess.get_outputs()) == output_names(planner)
+    assert output_names(planner)[-1] == "ego_motion"  # the odometry's reading is served too
     feed = {k: v.numpy() for k, v in example_inputs(planner, batch=5).items()}
     assert sess.run(["trajectory"], feed)[0].shape == (5, 6, 2)
 

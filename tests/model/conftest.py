@@ -16,12 +16,13 @@ def small_world(make_world):
 
 @pytest.fixture(scope="session")
 def checkpoints(small_world, tmp_path_factory):
-    """{"tiny": path, "ad_mlp": path}, each trained for a few steps."""
+    """{"tiny": path, "ad_mlp": path}, each trained for a few steps; Tiny with the visual
+    odometry, so evaluation and pictures are tested with it."""
     out = {}
-    for config, steps in (("tiny", "3"), ("ad_mlp", "20")):
+    for config, steps, extra in (("tiny", "3", ["--odometry"]), ("ad_mlp", "20", [])):
         run = tmp_path_factory.mktemp(config)
         args = ["--config", config, "--data", str(small_world), "--out", str(run), "--batch-size", "4",
-                "--workers", "0", "--steps", steps]  # fmt: skip
+                "--workers", "0", "--steps", steps, *extra]  # fmt: skip
         assert train(args) == 0
         out[config] = run / "checkpoint.pt"
     return out

@@ -6,6 +6,7 @@ import torch
 from model.config import TINY
 from model.criterion import Criterion, rasterize
 from model.data import WorldDataset, collate
+from model.odometry import motion_target
 
 BIG = 30.0  # logit magnitude of a confident prediction
 
@@ -13,7 +14,8 @@ BIG = 30.0  # logit magnitude of a confident prediction
 @pytest.fixture(scope="module")
 def batch(make_world):
     ds = WorldDataset(str(make_world("val", 20, seed=5)), "val", with_prev=False)
-    return collate([ds[i] for i in range(0, 20, 3)])
+    batch = collate([ds[i] for i in range(0, 20, 3)])
+    return batch | {"prev_used": torch.ones(len(batch["index"]))}  # as if each had its previous frame
 
 
 def perfect(batch, cfg=TINY) -> dict[str, torch.Tensor]:
@@ -22,6 +24,7 @@ def perfect(batch, cfg=TINY) -> dict[str, torch.Tensor]:
     qa, qm, nx, ny = cfg.agent_queries, cfg.map_queries, *cfg.bev_size
     out = {
         "trajectory": batch["ego_future"].clone(),
+        "ego_motion": motion_target(batch["ego_history"]),
         "agent_logits": torch.full((b, qa, 6), -BIG),
         "agent_boxes": torch.zeros(b, qa, 8),
         "agent_vel": torch.zeros(b, qa, 2),
@@ -81,8 +84,9 @@ def test_losses_grow_with_the_error(batch):
         out["agent_future"] = base["agent_future"] + shift
         out["agent_vel"] = base["agent_vel"] + shift
         out["map_points"] = base["map_points"] + shift * 0.2
+        out["ego_motion"] = base["ego_motion"] + shift
         losses = crit(out, batch)
-        for name in ("plan_l1", "agent_box", "agent_vel", "agent_motion", "map_points"):
+        for name in ("plan_l1", "agent_box", "agent_vel", "agent_motion", "map_points", "ego_motion"):
             assert float(losses[name]) > prev.get(name, 0.0), name
             prev[name] = float(losses[name])
     assert prev["plan_l1"] == pytest.approx(2.0, rel=1e-5)
@@ -105,13 +109,13 @@ def test_backward_through_the_planner(batch):
 
     from model.planner import Planner
 
-    cfg = replace(TINY, image_size=(32, 48))
+    cfg = replace(TINY, image_size=(32, 48), odometry=True)  # odometry too: DDP needs its weights used
     torch.manual_seed(0)
     model = Planner(cfg)
     crit = Criterion(cfg)
     out = model(batch["images"], batch["ego2img"], batch["command"])
-    losses = crit(out, batch)
-    assert all(torch.isfinite(v) for v in losses.values())
+    losses = crit(out, batch | {"prev_used": torch.zeros(len(batch["index"]))})  # no previous frame
+    assert "ego_motion" in losses and all(torch.isfinite(v) for v in losses.values())
     crit.total(losses).backward()
     # every parameter is trained (DDP refuses a model with unused ones)
     unused = [name for name, p in model.named_parameters() if p.grad is None]

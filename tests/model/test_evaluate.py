@@ -71,6 +71,10 @@ def test_cli_writes_tables_for_every_subset_and_method(small_world, checkpoints,
     err = np.linalg.norm(cv - labels["ego_future"], axis=-1)[valid].mean()
     assert results["val"]["standard"][CV]["L2_all"] == pytest.approx(err)
     assert "| tiny |" in (tmp_path / "e.md").read_text() and "| AD-MLP |" in capsys.readouterr().out
+    # the odometry is scored on every frame that had a previous one (all but each scene's first)
+    odo = report["odometry"]
+    assert odo["frames"] == len(reader) - len(scene_chains(reader))
+    assert 0 <= odo["arc_m"]["median"] <= odo["arc_m"]["p90"] and odo["yaw_rad"]["mean"] >= 0
 
     blank = tmp_path / "blank.json"
     assert main([*args[:4], "--blank-cameras", "--json", str(blank)]) == 0

@@ -1,5 +1,7 @@
 """The vision planner's forward pass: shapes, dtypes, the command's choice, config round trip."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
@@ -16,7 +18,10 @@ def _inputs(cfg: PlannerConfig, b: int = 2):
     return images, ego2img, torch.tensor([0, 2] * (b // 2))
 
 
-@pytest.mark.parametrize("cfg", [TINY, BASE], ids=["tiny", "base"])
+@pytest.mark.parametrize(
+    "cfg", [TINY, BASE, replace(TINY, odometry=True), replace(BASE, odometry=True)],
+    ids=["tiny", "base", "tiny-odometry", "base-odometry"],
+)  # fmt: skip
 def test_forward_shapes(cfg):
     torch.manual_seed(0)
     model = Planner(cfg).eval()
@@ -26,9 +31,12 @@ def test_forward_shapes(cfg):
         again = model(images, ego2img, command, prev_bev=out["bev_state"], has_prev=torch.ones(2))
     nx, ny = cfg.bev_size
     d = cfg.dim
+    # the state is the BEV, then the odometry's ground map: 2 channels at 0.5 m, packed per cell
+    cells = round(2 * 30.0 / nx / cfg.ground_res) ** 2 if cfg.odometry else 0
+    assert model.state_shape == (d + 2 * cells, nx, ny)
     expect = {
         "trajectory": (2, 6, 2), "trajectories": (2, 3, 6, 2), "p_vis": (2, d), "bev": (2, d, nx, ny),
-        "bev_state": (2, d, nx, ny),
+        "bev_state": (2, *model.state_shape), **({"ego_motion": (2, 2)} if cfg.odometry else {}),
         "bev_tokens": (2, nx * ny, d), "ego_tokens": (2, 1, d), "agent_tokens": (2, cfg.agent_queries, d),
         "map_tokens": (2, cfg.map_queries, d), "agent_logits": (2, cfg.agent_queries, 6),
         "agent_boxes": (2, cfg.agent_queries, 8), "agent_future": (2, cfg.agent_queries, 6, 2),

@@ -94,3 +94,28 @@ def test_slim_checkpoint_keeps_the_model_only(data, tmp_path):
     for pa, pb in zip(a.state_dict().values(), b.state_dict().values(), strict=True):
         torch.testing.assert_close(pa, pb)
     assert checkpoint_cli([str(tmp_path / "none.pt"), str(dst)]) == 2
+
+
+def test_fine_tune_from_a_checkpoint_without_odometry(data, tmp_path, capsys):
+    """Stage 1, then a fine-tune that adds the visual odometry, from the weights they share."""
+    from dataclasses import replace
+
+    from model.checkpoint import build
+    from model.config import TINY
+    from model.train import init_from
+
+    assert main(_args(data, tmp_path / "plain", "--steps", "2")) == 0
+    plain, _ = load_model(tmp_path / "plain" / "checkpoint.pt")
+    assert plain.odometry is None
+    model, _ = build(replace(TINY, odometry=True))
+    init_from(model, str(tmp_path / "plain" / "checkpoint.pt"))
+    err = capsys.readouterr().err
+    assert "new: motion_embed" in err and "odometry.log_temperature" in err
+    theirs = plain.state_dict()
+    for name, tensor in model.state_dict().items():
+        if name in theirs:
+            torch.testing.assert_close(tensor, theirs[name], msg=name)
+    ckpt = str(tmp_path / "plain" / "checkpoint.pt")
+    assert main(_args(data, tmp_path / "odo", "--steps", "2", "--odometry", "--init-from", ckpt)) == 0
+    tuned, _ = load_model(tmp_path / "odo" / "checkpoint.pt")
+    assert tuned.odometry is not None and tuned.cfg.odometry

@@ -44,6 +44,10 @@ def test_stream_fuses_the_previous_frame(server, scene_jpegs):
     alone = post(server, scene_jpegs[1]).json()
     assert not first["used_previous_frame"] and second["used_previous_frame"]
     assert not np.allclose(waypoints(second), waypoints(alone), atol=1e-6)
+    # the odometry reads the ego's motion off the two frames; a first frame has none to read
+    assert "ego_motion" not in first and "ego_motion" not in alone  # None fields are left out
+    assert set(second["ego_motion"]) == {"speed_m_s", "yaw_rate_rad_s"}
+    assert -1.0 <= second["ego_motion"]["speed_m_s"] <= 15.5  # within the candidates' range
     metrics = httpx.get(f"{server.url}/metrics").text
     assert 'dima_stream_states{model="tiny"} 1.0' in metrics
 

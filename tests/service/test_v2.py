@@ -1,10 +1,13 @@
 """KServe V2 / Open Inference Protocol over real HTTP: metadata, readiness, JSON-tensor inference."""
 
 import json
+from dataclasses import replace
 
 import httpx
 import numpy as np
 
+from model.config import TINY
+from model.planner import Planner
 from model.world.camera import CameraRig
 
 
@@ -15,7 +18,7 @@ def _inputs(batch=2, h=32, w=48):
         "images": ("UINT8", rng.integers(0, 256, (batch, 6, 3, h, w))),
         "ego2img": ("FP32", e2i),
         "command": ("INT64", np.arange(batch) % 3),
-        "prev_bev": ("FP32", np.zeros((batch, 128, 20, 10))),
+        "prev_bev": ("FP32", np.zeros((batch, *Planner(replace(TINY, odometry=True)).state_shape))),
         "has_prev": ("FP32", np.zeros(batch)),
     }
     return [
@@ -88,7 +91,7 @@ def test_tritonclient_binary_and_json_agree(server):
     assert results[True].shape == (2, 6, 2) and results[True].dtype == np.float32
     np.testing.assert_allclose(results[True], results[False], atol=1e-6)
     every = client.infer("tiny", _bound(http))  # no outputs named: all of them, binary
-    assert every.as_numpy("bev").shape == (2, 128, 20, 10)
+    assert every.as_numpy("bev").shape == (2, *Planner(replace(TINY, odometry=True)).state_shape)
     np.testing.assert_allclose(every.as_numpy("trajectory"), results[True], atol=1e-6)
 
 
