@@ -110,6 +110,9 @@ def main(argv: list[str] | None = None) -> int:
     if ckpt.exists() and not args.resume:
         print(f"{ckpt} exists: pass --resume to continue it, or choose another --out", file=sys.stderr)
         return 2
+    if args.init_from and not Path(args.init_from).is_file():
+        print(f"--init-from: no checkpoint at {args.init_from}", file=sys.stderr)
+        return 2
     cfg = MODELS[args.config]
     if (args.ego_status or args.odometry) and isinstance(cfg, ADMLPConfig):
         print("--ego-status and --odometry are for the planners, not AD-MLP", file=sys.stderr)
@@ -130,7 +133,7 @@ def main(argv: list[str] | None = None) -> int:
         state = torch.load(ckpt, map_location="cpu", weights_only=False)
         cfg = config_from(state)
     model, crit = build(cfg)
-    if args.init_from and step == 0 and not (args.resume and ckpt.exists()):
+    if args.init_from and not (args.resume and ckpt.exists()):  # a resumed fine-tune has its own weights
         init_from(model, args.init_from)
     model = model.to(args.device)
     opt, sched = build_optimizer(model, args.lr, args.steps)

@@ -54,6 +54,8 @@ def test_refuses_to_overwrite_and_missing_data(data, tmp_path, capsys):
     assert main(_args(data, tmp_path, "--steps", "1")) == 2
     assert "--resume" in capsys.readouterr().err
     assert main(_args(tmp_path / "nowhere", tmp_path / "x", "--steps", "1")) == 2
+    assert main(_args(data, tmp_path / "z", "--steps", "1", "--init-from", str(tmp_path / "none.pt"))) == 2
+    assert "--init-from: no checkpoint" in capsys.readouterr().err
 
 
 def test_ad_mlp_trains_by_the_same_command(data, tmp_path):
