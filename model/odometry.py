@@ -49,9 +49,10 @@ class GroundOdometry(nn.Module):
     def __init__(self, cfg: PlannerConfig):
         super().__init__()
         nx, ny = cfg.bev_size
-        k = (2 * RANGE_X / nx) / cfg.ground_res
-        if abs(k - round(k)) > 1e-6:
-            raise ValueError(f"ground_res {cfg.ground_res} m must divide the BEV cell ({2 * RANGE_X / nx} m)")
+        cell = 2 * RANGE_X / nx
+        k = cell / cfg.ground_res
+        if abs(k - round(k)) > 1e-6 or abs(2 * RANGE_Y / ny - cell) > 1e-6:
+            raise ValueError(f"ground_res {cfg.ground_res} m must divide the (square) BEV cell of {cell} m")
         self.k = round(k)
         self.gx, self.gy = nx * self.k, ny * self.k
         self.state_channels = CHANNELS * self.k * self.k

@@ -67,11 +67,13 @@ def test_no_previous_frame_means_no_motion():
     assert not out["motion"].any() and not out["profile"].any()
 
 
-def test_ground_res_must_divide_the_bev_cell():
+def test_ground_res_must_divide_a_square_bev_cell():
     from dataclasses import replace
 
     with pytest.raises(ValueError, match="must divide"):
         GroundOdometry(replace(TINY, ground_res=0.7))
+    with pytest.raises(ValueError, match="square"):
+        GroundOdometry(replace(TINY, bev_size=(20, 12)))  # 3 m by 2.5 m cells
 
 
 def test_motion_target_from_the_track():
