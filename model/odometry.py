@@ -23,8 +23,9 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from model.config import PlannerConfig
+from model.projection import to_views
+from model.world.labels import RANGE_X, RANGE_Y  # the BEV range; the ground map covers the same
 
-RANGE_X, RANGE_Y = 30.0, 15.0  # the BEV range (DESIGN §3); the ground map covers the same
 MATCH_X, MATCH_Y = 16.0, 8.0  # m, the part of this frame's map that is matched: near, well resolved
 ARC = (-0.5, 7.75, 0.25)  # m per keyframe (0.5 s): reversing slowly up to 15.5 m/s
 YAW = (-0.3, 0.301, 0.05)  # rad per keyframe
@@ -85,11 +86,8 @@ class GroundOdometry(nn.Module):
         """images uint8 [B, 6, 3, H, W], ego2img [B, 6, 4, 4] -> packed ground map [B, 2*k*k, nx, ny]."""
         b, v, _, h, w = images.shape
         grey = images.float().mean(2, keepdim=True).reshape(b * v, 1, h, w) / 255.0
-        proj = torch.einsum("bkij,nj->bkni", ego2img, self.ground)  # [B, 6, N, 4]
-        depth = proj[..., 2]
-        uv = proj[..., :2] / depth.clamp(min=1e-3).unsqueeze(-1)
-        grid = torch.stack([uv[..., 0] / w * 2 - 1, uv[..., 1] / h * 2 - 1], -1)  # [B, 6, N, 2]
-        seen = ((depth > 0.1) & (grid.abs() <= 1).all(-1)).float()  # [B, 6, N]
+        grid, seen = to_views(ego2img, self.ground, (h, w))  # [B, 6, N, 2], [B, 6, N]
+        seen = seen.float()
         sampled = F.grid_sample(grey, grid.reshape(b * v, -1, 1, 2), align_corners=False)
         sampled = sampled.reshape(b, v, -1)  # [B, 6, N]
         views = seen.sum(1)

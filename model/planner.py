@@ -18,8 +18,9 @@ from torch import Tensor, nn
 
 from model.config import PlannerConfig
 from model.odometry import GroundOdometry
+from model.projection import to_views
+from model.world.labels import RANGE_X, RANGE_Y  # perception range (DESIGN §3): the world's own
 
-RANGE_X, RANGE_Y = 30.0, 15.0  # perception range (DESIGN §3): x in [-30, 30], y in [-15, 15]
 NUM_CAMS = 6
 AGENT_CLASSES, MAP_CLASSES = 6, 3
 MEAN = (0.485, 0.456, 0.406)
@@ -88,12 +89,7 @@ class BevLifter(nn.Module):
         """feats [B*6, C, h, w], ego2img [B, 6, 4, 4] for images of size image_hw -> BEV [B, C, nx, ny]."""
         b = ego2img.shape[0]
         c = feats.shape[1]
-        proj = torch.einsum("bkij,nj->bkni", ego2img, self.points)  # [B, 6, N, 4]
-        depth = proj[..., 2]
-        uv = proj[..., :2] / depth.clamp(min=1e-3).unsqueeze(-1)
-        h_img, w_img = image_hw
-        grid = torch.stack([uv[..., 0] / w_img * 2 - 1, uv[..., 1] / h_img * 2 - 1], -1)  # [B, 6, N, 2]
-        valid = (depth > 0.1) & (grid.abs() <= 1).all(-1)  # [B, 6, N]
+        grid, valid = to_views(ego2img, self.points, image_hw)  # [B, 6, N, 2], [B, 6, N]
         grid = grid.reshape(b * NUM_CAMS, -1, 1, 2)
         sampled = F.grid_sample(feats, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
         sampled = sampled.reshape(b, NUM_CAMS, c, self.nx * self.ny, self.nz)  # [B, 6, C, cells, heights]
