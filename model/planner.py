@@ -247,7 +247,7 @@ class Planner(nn.Module):
         ego = self.ego_query.expand(b, -1, -1)
         if self.ego_status is not None:
             ego = ego + self.ego_status(ego_status).unsqueeze(1)
-        motion, seen = {}, torch.zeros_like(ego)
+        motion, seen = {}, None
         if self.odometry is not None:
             motion = self.odometry(bev_state[:, d:], prev_bev[:, d:], has_prev)
             scale_m = bev.new_tensor([0.2, 10.0])
@@ -262,7 +262,7 @@ class Planner(nn.Module):
         for layer in self.plan_layers:
             ego = layer(ego, zero, scene, scene_pos)
         # the motion again beside the head's input, where VAD feeds its planning head the ego status
-        p_vis = (ego + seen)[:, 0]  # [B, C]: what DiMA distils into
+        p_vis = (ego if seen is None else ego + seen)[:, 0]  # [B, C]: what DiMA distils into
         trajectories = self.plan_head(p_vis).reshape(b, cfg.modes, cfg.waypoints, 2).cumsum(2)
         pick = command.long().view(b, 1, 1, 1).expand(-1, 1, cfg.waypoints, 2)
         trajectory = trajectories.gather(1, pick).squeeze(1)
