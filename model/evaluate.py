@@ -25,7 +25,7 @@ from model.metrics import PROTOCOLS, agent_boxes_future, constant_velocity, metr
 from model.odometry import motion_target
 from model.perception_metrics import PerceptionMeter
 from model.planner import Planner
-from model.world.classes import TAGS
+from model.world.classes import TAGS, ZERO_SHOT
 from model.world.reader import WorldReader
 
 LABEL_KEYS = ("ego_history", "ego_status", "command", "ego2img", "ego_future", "ego_future_mask",
@@ -115,12 +115,17 @@ def predict_ad_mlp(model: ADMLP, labels: dict) -> np.ndarray:
 
 
 def subsets(reader: WorldReader, split: str) -> dict[str, np.ndarray]:
-    """The whole split, then each tagged split that has samples (``turning`` is the targeted one)."""
+    """The whole split, then each tagged split that has samples (``turning`` is the targeted one),
+    then, where the split holds zero-shot frames, the split without them: how a planner does on
+    the scenarios it was trained for, apart from the ones it never saw."""
     out = {split: np.arange(len(reader))}
     for tag in TAGS:
         idx = reader.indices(tag=tag)
         if len(idx):
             out[tag] = idx
+    unseen = np.concatenate([out.get(tag, np.zeros(0, np.int64)) for tag in ZERO_SHOT])
+    if len(unseen):
+        out[f"{split} less zero-shot"] = np.setdiff1d(out[split], unseen)
     return out
 
 

@@ -71,7 +71,8 @@ def render(artifacts: Path) -> str:
         parts.append(metric_table(merged_rows(reports, split, protocol), protocol))
     subsets = [(s, row["samples"]) for s, row in first.items() if s != split]
     if subsets:
-        parts.append("\nTargeted and long-tail splits, standardized L2 Ave_all (m) / Col. Ave_all (%):\n\n")
+        parts.append(f"\nTargeted and long-tail splits (and {split} less the zero-shot ones, where it has "
+                     "them), standardized L2 Ave_all (m) / Col. Ave_all (%):\n\n")  # fmt: skip
         parts.append(subset_table(reports, subsets))
     return "".join(parts)
 

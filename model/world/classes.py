@@ -33,6 +33,7 @@ SCENARIOS: tuple[str, ...] = (
 )
 # Tags that mark evaluation splits (DESIGN §3); a sample carries any number of them.
 TAGS: tuple[str, ...] = ("turning", "three_point_turn", "resume_from_stop", "overtake")
+ZERO_SHOT: tuple[str, ...] = ("three_point_turn",)  # tags whose scenario training never holds
 
 EGO_LENGTH, EGO_WIDTH = 4.084, 1.85  # m, the nuScenes ego box used by the collision metric
 EGO_REAR_OVERHANG = 0.9  # m, rear axle (ego origin) to the rear bumper

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from model.checkpoint import load_model
-from model.evaluate import CV, load_labels, main, predict_planner, scene_chains
+from model.evaluate import CV, load_labels, main, predict_planner, scene_chains, subsets
 from model.metrics import constant_velocity
 from model.world.reader import WorldReader
 
@@ -60,7 +60,9 @@ def test_cli_writes_tables_for_every_subset_and_method(small_world, checkpoints,
     results = report["results"]
     assert results["val"]["samples"] == len(reader)
     for tag, row in results.items():
-        if tag != "val":
+        if tag == "val less zero-shot":
+            assert row["samples"] == len(reader) - len(reader.indices(tag="three_point_turn"))
+        elif tag != "val":
             assert row["samples"] == len(reader.indices(tag=tag)) > 0
         for protocol in ("vad", "standard"):
             assert set(row[protocol]) == {CV, "AD-MLP", "tiny"}
@@ -91,3 +93,25 @@ def test_cli_refuses_bad_input(small_world, checkpoints, tmp_path, capsys):
     assert main(["--checkpoint", str(checkpoints["tiny"]), "--data", str(tmp_path)]) == 2
     err = capsys.readouterr().err
     assert "no checkpoint" in err and "not a planner" in err and "not an AD-MLP" in err
+
+
+class _Tagged:
+    """A split that is only its frames' tags, as ``subsets`` reads a WorldReader."""
+
+    def __init__(self, *tags: list[str]):
+        self.tags = tags
+
+    def __len__(self):
+        return len(self.tags)
+
+    def indices(self, tag):
+        return np.array([i for i, t in enumerate(self.tags) if tag in t], dtype=np.int64)
+
+
+def test_subsets_add_the_split_less_its_zero_shot_frames():
+    split = _Tagged(["turning"], ["turning"], ["three_point_turn"], ["three_point_turn", "turning"], [])
+    groups = subsets(split, "val")
+    assert list(groups) == ["val", "turning", "three_point_turn", "val less zero-shot"]
+    assert groups["turning"].tolist() == [0, 1, 3]
+    assert groups["val less zero-shot"].tolist() == [0, 1, 4]
+    assert list(subsets(_Tagged([], ["turning"]), "val")) == ["val", "turning"]  # nothing zero-shot

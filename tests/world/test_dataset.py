@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from model.world.__main__ import main
-from model.world.dataset import ARRAY_KEYS, SceneRenderer, make_scene
+from model.world.classes import ZERO_SHOT
+from model.world.dataset import ARRAY_KEYS, WEIGHTS, SceneRenderer, make_scene
 from model.world.reader import WorldReader
 from model.world.scenes import FRAMES
 
@@ -79,9 +80,8 @@ def test_splits_disjoint_and_tags_findable(small_world):
     seeds_t = {m["scene_seed"] for m in train.meta}
     seeds_v = {m["scene_seed"] for m in val.meta}
     assert not seeds_t & seeds_v
-    assert all(
-        "three_point_turn" not in m["tags"] and m["scenario"] != "three_point_turn" for m in train.meta
-    )
+    assert all(not set(ZERO_SHOT) & {*m["tags"], m["scenario"]} for m in train.meta)
+    assert all(WEIGHTS["train"][tag] == 0 < WEIGHTS["val"][tag] for tag in ZERO_SHOT)
     for tag in ("turning", "overtake"):
         idx = val.indices(tag=tag)
         assert all(tag in val.meta[i]["tags"] for i in idx)
