@@ -57,6 +57,7 @@ train-tiny: $(STAMP)
 
 train-base: $(STAMP)
 	$(PY) -m model.train --config base --data $(DATA) --out $(RUNS)/base --steps 4000 --lr 5e-4 --workers 1 $(RESUME)
+	$(PY) -m model.train --config base --data $(DATA) --out $(RUNS)/base --steps 8000 --lr 5e-4 --workers 1 --resume
 
 train-ad_mlp: $(STAMP)
 	$(PY) -m model.train --config ad_mlp --data $(DATA) --out $(RUNS)/ad_mlp --steps 4000 --batch-size 64 \
