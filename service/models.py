@@ -66,7 +66,7 @@ class ServedModel:
         self.uses_ego_status, self.temporal = m["uses_ego_status"], m["temporal"]
         # the stream state, as the graph declares it (the BEV, and with odometry the ground map)
         specs = {spec["name"]: spec["shape"][1:] for spec in m["inputs"]}
-        self.bev_shape = tuple(specs.get("prev_bev", ()))
+        self.state_shape = tuple(specs.get("prev_bev", ()))
         self.default_ego2img = CameraRig.build(*self.image_size).ego2img
         self.waypoint_times = m["waypoint_times_s"]
 
@@ -85,7 +85,7 @@ class ServedModel:
         if self.uses_ego_status:
             feed["ego_status"] = np.stack([f.ego_status for f in frames]).astype(np.float32)
         if self.temporal:
-            zeros = np.zeros(self.bev_shape, np.float32)
+            zeros = np.zeros(self.state_shape, np.float32)
             feed["prev_bev"] = np.stack([zeros if f.prev_bev is None else f.prev_bev for f in frames])
             feed["has_prev"] = np.array([float(f.prev_bev is not None) for f in frames], np.float32)
         feed["images"] = np.ascontiguousarray(feed["images"])

@@ -109,7 +109,7 @@ class PlanResponse(BaseModel):
     batch_size: int = Field(description="requests that shared this inference call")
     timing: Timing
     ego_motion: EgoMotion | None = Field(
-        None, description="visual odometry; null for a stream's first frame or a model without odometry"
+        None, description="visual odometry; left out for a stream's first frame and for models without it"
     )
     agents: list[Agent] | None = None
     map: list[MapElement] | None = None
