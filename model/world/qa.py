@@ -337,7 +337,8 @@ def build_scene(sample: dict) -> Scene:
 
 
 def make_qa(sample: dict, rng: np.random.Generator) -> list[dict]:
-    """About 2-4 QA pairs per category; each ``{"category", "question", "answer"}``.
+    """About 2-4 QA pairs per category; each ``{"category", "template", "question", "answer"}``
+    (``template``: the generator's name, so evaluation can tell closed answers from open ones).
 
     Each category's first template is DriveLM's canonical question (objects in a region, what to
     notice first, safe actions, ego behaviour) and is always asked, so every sample trains them;
@@ -355,6 +356,6 @@ def make_qa(sample: dict, rng: np.random.Generator) -> list[dict]:
                 break
             qa = gens[int(i)](scene, rng)
             if qa is not None:
-                out.append({"category": cat, "question": qa[0], "answer": qa[1]})
+                out.append({"category": cat, "template": gens[int(i)].__name__, "question": qa[0], "answer": qa[1]})
                 n += 1
     return out

@@ -341,7 +341,7 @@ def test_every_category_present_with_two_to_four_pairs():
         assert all(2 <= n <= 4 for n in counts.values()), counts
         assert set(qa["category"] for qa in qas) == set(CATEGORIES)
         assert all(
-            set(qa) == {"category", "question", "answer"} and qa["question"] and qa["answer"] for qa in qas
+            set(qa) == {"category", "template", "question", "answer"} and qa["question"] and qa["answer"] for qa in qas
         )
         assert {"Predict the behavior of the ego vehicle.", "Describe the behavior of the ego vehicle."} & {
             qa["question"] for qa in qas
