@@ -9,30 +9,27 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from model.admlp import ADMLP, ADMLPConfig, ADMLPCriterion
+from model.admlp import ADMLPConfig
 from model.config import PlannerConfig
-from model.criterion import Criterion
-from model.planner import Planner
+from model.families import family, family_of
 
 Config = PlannerConfig | ADMLPConfig
 
 
 def build(cfg: Config) -> tuple[nn.Module, nn.Module]:
     """The network and its criterion for a config."""
-    if isinstance(cfg, ADMLPConfig):
-        return ADMLP(cfg), ADMLPCriterion(cfg)
-    return Planner(cfg), Criterion(cfg)
+    f = family_of(cfg)
+    return f.network(cfg), f.criterion(cfg)
 
 
 def config_from(state: dict) -> Config:
-    cls = ADMLPConfig if state.get("arch") == "ad_mlp" else PlannerConfig
-    return cls.from_dict(state["config"])
+    return family(state.get("arch", "planner")).config.from_dict(state["config"])
 
 
 def save_checkpoint(path: Path, cfg: Config, model, opt=None, sched=None, step: int = 0, args=None) -> None:
     """Write atomically; without ``opt`` it is a slim, inference-only checkpoint."""
     state = {
-        "arch": "ad_mlp" if isinstance(cfg, ADMLPConfig) else "planner",
+        "arch": family_of(cfg).arch,
         "config": cfg.to_dict(), "model": model.state_dict(), "step": step, "args": args or {},
     }  # fmt: skip
     if opt is not None:

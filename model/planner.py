@@ -1,11 +1,17 @@
 """The vision planner (the VAD-style branch of DiMA that plans at inference), top to bottom:
 
+  SceneEncoder
     images (6 views) --backbone--> image features --lift (ego2img, grid_sample)--> BEV
     images (6 views) --ground map, against the previous frame's--> ego motion (model/odometry.py)
     BEV (+ previous BEV) --encoder--> BEV tokens B
     agent queries x B --decoder--> agent tokens A --heads--> boxes, classes, velocities, futures
     map queries   x B --decoder--> map tokens M   --heads--> polylines, classes
+  PlanningHead
     ego query (+ ego motion) x [A; M] --planning transformer--> E, P_vis --MLP--> 3 commands x 6 waypoints
+
+``Planner`` is the two in a row. The MLLM's Q-formers read the encoder's BEAM tokens, and dual
+mode calls ``PlanningHead.plan_from`` on fused features. Checkpoints written before the split
+(flat parameter names) load unchanged: ``upgrade_state_dict`` renames them.
 
 Everything exports to ONNX: no custom ops, no data-dependent Python control flow in forward.
 """
@@ -140,7 +146,31 @@ class QueryDecoder(nn.Module):
         return q
 
 
-class Planner(nn.Module):
+ENCODER_PARTS = (
+    "backbone", "lift", "temporal", "odometry", "bev_encoder", "bev_agent_head", "bev_map_head", "agents",
+    "maps", "agent_cls", "agent_box", "agent_vel", "agent_motion", "map_cls", "map_pts",
+)  # fmt: skip
+HEAD_PARTS = ("motion_embed", "box_pos", "ego_query", "ego_status", "plan_layers", "plan_head")
+
+
+def upgrade_state_dict(state: dict, prefix: str = "") -> dict:
+    """Rename a pre-split planner's flat keys (``backbone.*``) to the split's (``encoder.backbone.*``)."""
+    out = {}
+    for k, v in state.items():
+        name = k[len(prefix) :] if k.startswith(prefix) else None
+        part = name.split(".", 1)[0] if name else None
+        if part in ENCODER_PARTS:
+            k = f"{prefix}encoder.{name}"
+        elif part in HEAD_PARTS:
+            k = f"{prefix}head.{name}"
+        out[k] = v
+    return out
+
+
+class SceneEncoder(nn.Module):
+    """Frames -> the BEAM tokens' B, A, M (the ego token E comes from the planning head), the
+    perception heads and the next frame's stream state."""
+
     def __init__(self, cfg: PlannerConfig):
         super().__init__()
         self.cfg = cfg
@@ -151,8 +181,6 @@ class Planner(nn.Module):
         if cfg.odometry and not cfg.temporal:
             raise ValueError("odometry compares two frames: it needs temporal=True")
         self.odometry = GroundOdometry(cfg) if cfg.odometry else None
-        # the motion (arc length m / 5, yaw change rad * 10), its correlation profile, has_prev
-        self.motion_embed = mlp(self.odometry.cue_size + 1, d) if cfg.odometry else None
         self.bev_encoder = nn.Sequential(*(Block(d, d, 1) for _ in range(cfg.bev_layers)))
         self.bev_agent_head = nn.Conv2d(d, AGENT_CLASSES, 1)  # dense auxiliary heads
         self.bev_map_head = nn.Conv2d(d, MAP_CLASSES, 1)
@@ -165,11 +193,6 @@ class Planner(nn.Module):
         self.agent_motion = mlp(d, cfg.waypoints * 2)
         self.map_cls = nn.Linear(d, MAP_CLASSES)
         self.map_pts = mlp(d, cfg.map_points * 2, 2 * d)
-        self.box_pos = mlp(2, d)  # where an agent is, as a positional embedding for the planner
-        self.ego_query = nn.Parameter(torch.randn(1, 1, d) * 0.02)
-        self.ego_status = mlp(3, d) if cfg.use_ego_status else None
-        self.plan_layers = nn.ModuleList(DecoderLayer(d, cfg.heads) for _ in range(cfg.planner_layers))
-        self.plan_head = mlp(d, cfg.modes * cfg.waypoints * 2, 2 * d)
         for head in (self.agent_cls, self.map_cls, self.bev_agent_head):
             nn.init.constant_(head.bias, PRIOR_BIAS)  # focal-loss heads start at p = 0.01 (RetinaNet)
 
@@ -192,6 +215,140 @@ class Planner(nn.Module):
         if self.odometry is None:
             return bev
         return torch.cat([bev, self.odometry.ground_map(images, ego2img)], 1)
+
+    def forward(
+        self, images: Tensor, ego2img: Tensor, prev_bev: Tensor | None, has_prev: Tensor | None
+    ) -> dict:
+        """images uint8 [B, 6, 3, H, W]; ego2img [B, 6, 4, 4]; prev_bev [B, *state_shape] with
+        has_prev [B] (1 = use it), or None. Returns bev [B, C, nx, ny], bev_state, bev_tokens
+        [B, nx*ny, C], bev_pos (same shape), agent_tokens [B, Qa, C], map_tokens [B, Qm, C], the
+        perception heads (see ``Planner.forward``) and, with odometry, motion (ego_motion [B, 2],
+        its correlation profile)."""
+        cfg = self.cfg
+        b = images.shape[0]
+        d = cfg.dim
+        bev_state = self.lift_bev(images, ego2img)  # [B, *state_shape]
+        bev = bev_state[:, :d]  # [B, C, nx, ny]
+        if self.temporal is not None:
+            if prev_bev is None:
+                prev_bev, has_prev = torch.zeros_like(bev_state), torch.zeros(b, device=bev.device)
+            keep = has_prev.float().view(b, 1, 1, 1)
+            bev = self.temporal(
+                torch.cat([bev, prev_bev[:, :d] * keep, keep.expand(-1, 1, *bev.shape[-2:])], 1)
+            )
+        bev = self.bev_encoder(bev)
+        bev_tokens = bev.flatten(2).transpose(1, 2)  # [B, nx*ny, C]
+        bev_pos = self.lift.pos.flatten(1).t().unsqueeze(0).expand(b, -1, -1)
+
+        agent_tokens = self.agents(bev_tokens, bev_pos)  # [B, Qa, C]
+        map_tokens = self.maps(bev_tokens, bev_pos)  # [B, Qm, C]
+        scale = bev.new_tensor([RANGE_X, RANGE_Y])
+        box = self.agent_box(agent_tokens)
+        centers = torch.tanh(box[..., :2]) * scale  # [B, Qa, 2] metres
+        offsets = self.agent_motion(agent_tokens).reshape(b, -1, cfg.waypoints, 2)
+        motion = {}
+        if self.odometry is not None:
+            motion = self.odometry(bev_state[:, d:], prev_bev[:, d:], has_prev)
+        return {
+            "bev": bev,
+            "bev_state": bev_state,
+            "bev_tokens": bev_tokens,
+            "agent_tokens": agent_tokens,
+            "map_tokens": map_tokens,
+            "has_prev": has_prev,
+            "motion": motion,
+            "agent_logits": self.agent_cls(agent_tokens),
+            "agent_boxes": torch.cat([centers, box[..., 2:]], -1),
+            "agent_vel": self.agent_vel(agent_tokens),
+            "agent_future": centers.unsqueeze(2) + offsets.cumsum(2),
+            "map_logits": self.map_cls(map_tokens),
+            "map_points": torch.tanh(self.map_pts(map_tokens)).reshape(b, -1, cfg.map_points, 2) * scale,
+            "bev_agent_logits": self.bev_agent_head(bev),
+            "bev_map_logits": self.bev_map_head(bev),
+        }
+
+
+class PlanningHead(nn.Module):
+    """The ego query over the agent and map tokens (planning transformer) -> E and ``p_vis`` ->
+    one trajectory per command."""
+
+    def __init__(self, cfg: PlannerConfig, map_pos: nn.Parameter, cue_size: int = 0):
+        super().__init__()
+        self.cfg = cfg
+        d = cfg.dim
+        self.map_pos = [map_pos]  # the map queries' positions, the encoder's parameter (not registered twice)
+        # the motion (arc length m / 5, yaw change rad * 10), its correlation profile, has_prev
+        self.motion_embed = mlp(cue_size + 1, d) if cue_size else None
+        self.box_pos = mlp(2, d)  # where an agent is, as a positional embedding for the planner
+        self.ego_query = nn.Parameter(torch.randn(1, 1, d) * 0.02)
+        self.ego_status = mlp(3, d) if cfg.use_ego_status else None
+        self.plan_layers = nn.ModuleList(DecoderLayer(d, cfg.heads) for _ in range(cfg.planner_layers))
+        self.plan_head = mlp(d, cfg.modes * cfg.waypoints * 2, 2 * d)
+
+    def plan_from(self, p_vis: Tensor, command: Tensor) -> dict[str, Tensor]:
+        """p_vis [B, C] -> trajectories [B, 3, 6, 2] and the commanded trajectory [B, 6, 2]."""
+        cfg = self.cfg
+        b = p_vis.shape[0]
+        trajectories = self.plan_head(p_vis).reshape(b, cfg.modes, cfg.waypoints, 2).cumsum(2)
+        pick = command.long().view(b, 1, 1, 1).expand(-1, 1, cfg.waypoints, 2)
+        return {"trajectories": trajectories, "trajectory": trajectories.gather(1, pick).squeeze(1)}
+
+    def forward(self, enc: dict, command: Tensor, ego_status: Tensor | None = None) -> dict[str, Tensor]:
+        """enc: ``SceneEncoder``'s outputs; command int64 [B]; ego_status [B, 3] (if the config
+        uses it). Returns ego_tokens [B, 1, C], p_vis [B, C], trajectories, trajectory."""
+        agent_tokens, map_tokens = enc["agent_tokens"], enc["map_tokens"]
+        b = agent_tokens.shape[0]
+        scale = agent_tokens.new_tensor([RANGE_X, RANGE_Y])
+        ego = self.ego_query.expand(b, -1, -1)
+        if self.ego_status is not None:
+            ego = ego + self.ego_status(ego_status).unsqueeze(1)
+        seen = None
+        if self.motion_embed is not None:
+            motion, has_prev = enc["motion"], enc["has_prev"]
+            scale_m = agent_tokens.new_tensor([0.2, 10.0])
+            cue = [motion["motion"] * scale_m, motion["profile"], has_prev.float()[:, None]]
+            seen = self.motion_embed(torch.cat(cue, 1)).unsqueeze(1)  # cue [B, 2 + S + T + 1] -> [B, 1, C]
+            ego = ego + seen
+        scene = torch.cat([agent_tokens, map_tokens], 1)  # the ego attends agents and map
+        centers = enc["agent_boxes"][..., :2]
+        scene_pos = torch.cat(
+            [self.box_pos(centers / scale), self.map_pos[0].unsqueeze(0).expand(b, -1, -1)], 1
+        )
+        zero = torch.zeros_like(ego)
+        for layer in self.plan_layers:
+            ego = layer(ego, zero, scene, scene_pos)
+        # the motion again beside the head's input, where VAD feeds its planning head the ego status
+        p_vis = (ego if seen is None else ego + seen)[:, 0]  # [B, C]: what DiMA distils into
+        return {"ego_tokens": ego, "p_vis": p_vis} | self.plan_from(p_vis, command)
+
+
+class Planner(nn.Module):
+    """``SceneEncoder`` then ``PlanningHead``: one frame in, the plan, the BEAM tokens and every head out."""
+
+    def __init__(self, cfg: PlannerConfig):
+        super().__init__()
+        self.cfg = cfg
+        self.encoder = SceneEncoder(cfg)
+        cue = self.encoder.odometry.cue_size if cfg.odometry else 0
+        self.head = PlanningHead(cfg, self.encoder.maps.pos, cue)
+        self._register_load_state_dict_pre_hook(self._upgrade)
+
+    @staticmethod
+    def _upgrade(state, prefix, *args) -> None:
+        new = upgrade_state_dict(state, prefix)
+        state.clear()
+        state.update(new)
+
+    @property
+    def odometry(self) -> GroundOdometry | None:
+        return self.encoder.odometry
+
+    @property
+    def state_shape(self) -> tuple[int, int, int]:
+        return self.encoder.state_shape
+
+    def lift_bev(self, images: Tensor, ego2img: Tensor) -> Tensor:
+        return self.encoder.lift_bev(images, ego2img)
 
     def forward(
         self,
@@ -218,71 +375,9 @@ class Planner(nn.Module):
         frame); map_logits [B, Qm, 3], map_points [B, Qm, P, 2]; bev_agent_logits [B, 6, nx, ny],
         bev_map_logits [B, 3, nx, ny].
         """
-        cfg = self.cfg
-        b = images.shape[0]
-        d = cfg.dim
-        bev_state = self.lift_bev(images, ego2img)  # [B, *state_shape]
-        bev = bev_state[:, :d]  # [B, C, nx, ny]
-        if self.temporal is not None:
-            if prev_bev is None:
-                prev_bev, has_prev = torch.zeros_like(bev_state), torch.zeros(b, device=bev.device)
-            keep = has_prev.float().view(b, 1, 1, 1)
-            bev = self.temporal(
-                torch.cat([bev, prev_bev[:, :d] * keep, keep.expand(-1, 1, *bev.shape[-2:])], 1)
-            )
-        bev = self.bev_encoder(bev)
-        bev_tokens = bev.flatten(2).transpose(1, 2)  # [B, nx*ny, C]
-        bev_pos = self.lift.pos.flatten(1).t().unsqueeze(0).expand(b, -1, -1)
-
-        agent_tokens = self.agents(bev_tokens, bev_pos)  # [B, Qa, C]
-        map_tokens = self.maps(bev_tokens, bev_pos)  # [B, Qm, C]
-        scale = bev.new_tensor([RANGE_X, RANGE_Y])
-        box = self.agent_box(agent_tokens)
-        centers = torch.tanh(box[..., :2]) * scale  # [B, Qa, 2] metres
-        agent_boxes = torch.cat([centers, box[..., 2:]], -1)
-        offsets = self.agent_motion(agent_tokens).reshape(b, -1, cfg.waypoints, 2)
-        agent_future = centers.unsqueeze(2) + offsets.cumsum(2)
-        map_points = torch.tanh(self.map_pts(map_tokens)).reshape(b, -1, cfg.map_points, 2) * scale
-
-        ego = self.ego_query.expand(b, -1, -1)
-        if self.ego_status is not None:
-            ego = ego + self.ego_status(ego_status).unsqueeze(1)
-        motion, seen = {}, None
-        if self.odometry is not None:
-            motion = self.odometry(bev_state[:, d:], prev_bev[:, d:], has_prev)
-            scale_m = bev.new_tensor([0.2, 10.0])
-            cue = [motion["motion"] * scale_m, motion["profile"], has_prev.float()[:, None]]
-            seen = self.motion_embed(torch.cat(cue, 1)).unsqueeze(1)  # cue [B, 2 + S + T + 1] -> [B, 1, C]
-            ego = ego + seen
-        scene = torch.cat([agent_tokens, map_tokens], 1)  # the ego attends agents and map
-        scene_pos = torch.cat(
-            [self.box_pos(centers / scale), self.maps.pos.unsqueeze(0).expand(b, -1, -1)], 1
-        )
-        zero = torch.zeros_like(ego)
-        for layer in self.plan_layers:
-            ego = layer(ego, zero, scene, scene_pos)
-        # the motion again beside the head's input, where VAD feeds its planning head the ego status
-        p_vis = (ego if seen is None else ego + seen)[:, 0]  # [B, C]: what DiMA distils into
-        trajectories = self.plan_head(p_vis).reshape(b, cfg.modes, cfg.waypoints, 2).cumsum(2)
-        pick = command.long().view(b, 1, 1, 1).expand(-1, 1, cfg.waypoints, 2)
-        trajectory = trajectories.gather(1, pick).squeeze(1)
+        enc = self.encoder(images, ego2img, prev_bev, has_prev)
+        plan = self.head(enc, command, ego_status)
+        motion = enc.pop("motion")
+        enc.pop("has_prev")
         out = {"ego_motion": motion["motion"]} if motion else {}
-        return out | {
-            "trajectory": trajectory,
-            "trajectories": trajectories,
-            "p_vis": p_vis,
-            "bev": bev,
-            "bev_state": bev_state,
-            "bev_tokens": bev_tokens,
-            "ego_tokens": ego,
-            "agent_tokens": agent_tokens,
-            "map_tokens": map_tokens,
-            "agent_logits": self.agent_cls(agent_tokens),
-            "agent_boxes": agent_boxes,
-            "agent_vel": self.agent_vel(agent_tokens),
-            "agent_future": agent_future,
-            "map_logits": self.map_cls(map_tokens),
-            "map_points": map_points,
-            "bev_agent_logits": self.bev_agent_head(bev),
-            "bev_map_logits": self.bev_map_head(bev),
-        }
+        return out | plan | enc

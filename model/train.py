@@ -24,6 +24,8 @@ from model.admlp import ADMLPConfig
 from model.checkpoint import Config, build, config_from, load_model, save_checkpoint
 from model.config import CONFIGS, PlannerConfig
 from model.data import WorldDataset, collate
+from model.families import family_of
+from model.planner import upgrade_state_dict
 
 MODELS: dict[str, Config] = {**CONFIGS, "ad_mlp": ADMLPConfig()}
 __all__ = ["load_model", "main"]
@@ -44,31 +46,37 @@ def build_optimizer(model: torch.nn.Module, lr: float, total_steps: int, warmup:
 
 
 def train_step(model, crit, batch: dict, cfg: Config, gen: torch.Generator) -> dict[str, torch.Tensor]:
-    """Losses for one batch. The previous frame's BEV is lifted from the previous keyframe (no
-    gradient), and withheld at random so a stream's first frame plans too."""
-    if isinstance(cfg, ADMLPConfig):
-        return crit(model(batch["ego_history"], batch["ego_status"], batch["command"]), batch)
-    b = batch["images"].shape[0]
-    prev_bev, has_prev = None, None
-    if cfg.temporal:
-        keep = (torch.rand(b, generator=gen) >= cfg.prev_bev_drop).float() * batch["has_prev"]
-        core = model.module if isinstance(model, torch.nn.parallel.DistributedDataParallel) else model
-        with torch.no_grad():
-            prev_bev = core.lift_bev(batch["prev_images"], batch["ego2img"])
-        has_prev = keep
-    out = model(batch["images"], batch["ego2img"], batch["command"], batch["ego_status"], prev_bev, has_prev)
-    return crit(out, batch | {"prev_used": has_prev if has_prev is not None else torch.zeros(b)})
+    """Losses for one batch, by the config's family (``model.families``)."""
+    return family_of(cfg).step(model, crit, batch, cfg, gen)
 
 
 def init_from(model: torch.nn.Module, path: str) -> None:
     """Load the weights ``model`` shares (by name and shape) with the checkpoint at ``path``; say
     which were new, so a fine-tune that silently started from scratch cannot pass unnoticed."""
-    theirs = torch.load(path, map_location="cpu", weights_only=False)["model"]
+    theirs = upgrade_state_dict(torch.load(path, map_location="cpu", weights_only=False)["model"])
     ours = model.state_dict()
     shared = {k: v for k, v in theirs.items() if k in ours and ours[k].shape == v.shape}
     model.load_state_dict(shared, strict=False)
     new = sorted(k for k in ours if k not in shared)
     print(f"init from {path}: {len(shared)} tensors loaded, new: {', '.join(new) or 'none'}", file=sys.stderr)
+
+
+def epoch_sampler(data, seed: int, epoch: int, skip: int, distributed: bool):
+    """The epoch's samples in a seeded order, less the first ``skip`` (already trained on)."""
+    if distributed:  # resumes at the epoch's start: DDP runs restart whole epochs
+        sampler = DistributedSampler(data, seed=seed)
+        sampler.set_epoch(epoch)
+        return sampler
+    order = torch.randperm(len(data), generator=torch.Generator().manual_seed(seed * 7919 + epoch))
+    return order[skip:].tolist()
+
+
+def open_log(path: Path, step: int, rank: int):
+    """The JSONL metrics log, opened to append; a resumed run drops the rows logged after its checkpoint."""
+    if rank == 0 and path.exists():
+        rows = [line for line in path.read_text().splitlines() if json.loads(line)["step"] <= step]
+        path.write_text("".join(f"{line}\n" for line in rows))
+    return open(path, "a")  # noqa: SIM115 (kept open for the run)
 
 
 def stop_requested(local: bool, distributed: bool) -> bool:
@@ -114,11 +122,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"--init-from: no checkpoint at {args.init_from}", file=sys.stderr)
         return 2
     cfg = MODELS[args.config]
-    if (args.ego_status or args.odometry) and isinstance(cfg, ADMLPConfig):
+    if (args.ego_status or args.odometry) and not isinstance(cfg, PlannerConfig):
         print("--ego-status and --odometry are for the planners, not AD-MLP", file=sys.stderr)
         return 2
     try:
-        data = WorldDataset(args.data, "train", with_images=not isinstance(cfg, ADMLPConfig))
+        data = WorldDataset(args.data, "train", with_images=family_of(cfg).with_images)
     except FileNotFoundError as err:
         print(err, file=sys.stderr)
         return 2
@@ -150,24 +158,12 @@ def main(argv: list[str] | None = None) -> int:
         return 2
 
     def epoch_loader(epoch: int, skip: int) -> DataLoader:
-        """The epoch's batches in a seeded order, less the first ``skip`` (already trained on)."""
-        if distributed:  # resumes at the epoch's start: DDP runs restart whole epochs
-            sampler = DistributedSampler(data, seed=args.seed)
-            sampler.set_epoch(epoch)
-        else:
-            order = torch.randperm(
-                len(data), generator=torch.Generator().manual_seed(args.seed * 7919 + epoch)
-            )
-            sampler = order[skip * args.batch_size :].tolist()
-        return DataLoader(data, batch_size=args.batch_size, sampler=sampler, num_workers=args.workers,
-                          collate_fn=collate, drop_last=True)  # fmt: skip
+        return DataLoader(data, batch_size=args.batch_size, num_workers=args.workers, collate_fn=collate,
+                          sampler=epoch_sampler(data, args.seed, epoch, skip * args.batch_size, distributed),
+                          drop_last=True)  # fmt: skip
 
     gen = torch.Generator()  # previous-BEV drops, reseeded per step so a resumed run draws the same
-    log_path = out_dir / "metrics.jsonl"
-    if rank == 0 and log_path.exists():  # a resumed run drops the rows logged after its checkpoint
-        rows = [line for line in log_path.read_text().splitlines() if json.loads(line)["step"] <= step]
-        log_path.write_text("".join(f"{line}\n" for line in rows))
-    log = open(log_path, "a")  # noqa: SIM115 (kept open for the run)
+    log = open_log(out_dir / "metrics.jsonl", step, rank)
     bar = None
     if rank == 0:
         from tqdm import tqdm

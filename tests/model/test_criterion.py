@@ -120,6 +120,6 @@ def test_backward_through_the_planner(batch):
     # every parameter is trained (DDP refuses a model with unused ones)
     unused = [name for name, p in model.named_parameters() if p.grad is None]
     assert not unused, unused
-    grads = [p.grad for p in model.backbone.parameters()]
+    grads = [p.grad for p in model.encoder.backbone.parameters()]
     assert all(torch.isfinite(g).all() for g in grads)
     assert any(g.abs().sum() > 0 for g in grads)

@@ -112,7 +112,7 @@ def test_fine_tune_from_a_checkpoint_without_odometry(data, tmp_path, capsys):
     model, _ = build(replace(TINY, odometry=True))
     init_from(model, str(tmp_path / "plain" / "checkpoint.pt"))
     err = capsys.readouterr().err
-    assert "new: motion_embed" in err and "odometry.log_temperature" in err
+    assert "new:" in err and "head.motion_embed" in err and "encoder.odometry.log_temperature" in err
     theirs = plain.state_dict()
     for name, tensor in model.state_dict().items():
         if name in theirs:
