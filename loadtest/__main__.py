@@ -28,6 +28,7 @@ from loadtest.closedloop import run_locust
 from loadtest.frames import Bodies, camera_frames, load_keyframes, model_frames
 from loadtest.observe import CpuMeter, breakdown, machine, scrape, wait_idle
 from loadtest.openloop import run_open_loop
+from loadtest.server import launch, served_settings
 from loadtest.stats import summarize
 
 OPEN_LOOP_SHARE = 0.7
@@ -60,29 +61,15 @@ def _check_models(args) -> None:
 
 
 class Service:
-    """dima-serve in a subprocess (``service.bench.start_server``), its stderr drained in a thread:
+    """dima-serve in a subprocess (``loadtest.server.launch``), its stderr drained in a thread:
     a full pipe would otherwise block the server mid-run."""
 
     def __init__(self, args):
-        from service.bench import start_server  # imports the service stack: only when starting one
-        from service.settings import Settings
-
-        # Settings read the same DIMA_* environment the subprocess inherits: these are its values
-        s = Settings(model_dir=args.model_dir, models=args.models, ort_threads=args.threads)
-        self.settings = s.model_dump(
-            include={
-                "ort_threads",
-                "max_batch",
-                "max_batch_delay_ms",
-                "queue_size",
-                "deadline_ms",
-                "warmup_runs",
-            }
-        )
         try:
-            self.proc, self.url = start_server(args.model_dir, args.models, args.threads)
+            self.proc, self.url = launch(args.model_dir, args.models, args.threads)
         except RuntimeError as err:
             raise Refused(f"could not start dima-serve: {err}") from None
+        self.settings = served_settings(self.url)
         self.tail = collections.deque(maxlen=40)
         threading.Thread(target=self._drain, daemon=True).start()
 

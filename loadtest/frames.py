@@ -14,6 +14,7 @@ re-encoding a megabyte per request.
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import secrets
@@ -77,20 +78,29 @@ def camera_frames(
     return _publish(tmp, folder)
 
 
+def as_model_png(jpeg: bytes, size: tuple[int, int]) -> bytes:
+    """One camera JPEG resized (bilinear, as the service resizes) to the model's (H, W), as PNG."""
+    from PIL import Image
+
+    with Image.open(io.BytesIO(jpeg)) as im:
+        small = im.convert("RGB").resize((size[1], size[0]), Image.BILINEAR)
+    out = io.BytesIO()
+    small.save(out, format="PNG")
+    return out.getvalue()
+
+
 def model_frames(cameras: Path, size: tuple[int, int]) -> Path:
     """The camera keyframes resized to the model's input (H, W) as PNG, next to them in the cache."""
     folder = cameras.with_name(f"{cameras.name}-png{size[0]}x{size[1]}")
     if _complete(folder, "png"):
         return folder
-    from service.bench import model_size_pngs  # pulls in the service (onnxruntime): only to build
-
     tmp = folder.with_name(f".{folder.name}.{secrets.token_hex(4)}")
     for k in range(KEYFRAMES):
         src, dst = cameras / f"frame{k}", tmp / f"frame{k}"
         dst.mkdir(parents=True)
         jpegs = {cam: (src / f"{cam}.jpg").read_bytes() for cam in CAMERAS}
-        for cam, png in model_size_pngs(jpegs, size).items():
-            (dst / f"{cam}.png").write_bytes(png)
+        for cam, jpeg in jpegs.items():
+            (dst / f"{cam}.png").write_bytes(as_model_png(jpeg, size))
         shutil.copy(src / "meta.json", dst / "meta.json")
     shutil.rmtree(folder, ignore_errors=True)
     return _publish(tmp, folder)

@@ -76,6 +76,9 @@ class _ScrapeTime:
         yield q
 
 
+SETTINGS_INFO = ("ort_threads", "max_batch", "max_batch_delay_ms", "queue_size", "deadline_ms", "warmup_runs")
+
+
 class ServiceMetrics:
     def __init__(
         self,
@@ -129,6 +132,9 @@ class ServiceMetrics:
         self.ready = Gauge("dima_ready", "1 once every configured model is loaded and warmed", registry=r)
         self.queue_capacity = Gauge("dima_queue_capacity", "Requests a model queues before 503", ["model"],
                                     registry=r)  # fmt: skip
+        # what an operator (and the load test's report) needs to read a latency curve: fixed at start
+        self.settings_info = Gauge("dima_settings_info", "The serving settings in force (value 1)",
+                                   list(SETTINGS_INFO), registry=r)  # fmt: skip
         self.fps = FrameRate()
         r.register(_ScrapeTime(self.fps, stream_counts, models, queue_depths))
 

@@ -12,7 +12,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 from service.batcher import MicroBatcher
-from service.metrics import ServiceMetrics
+from service.metrics import SETTINGS_INFO, ServiceMetrics
 from service.models import ModelLoadError, ServedModel, load_model
 from service.settings import Settings
 from service.streams import StreamStates
@@ -44,6 +44,7 @@ class AppState:
         s = self.settings
         self.streams = StreamStates(s.max_streams, s.stream_ttl_s)
         self.metrics = ServiceMetrics(self.streams.counts, s.models, self._queue_depths)
+        self.metrics.settings_info.labels(*(f"{getattr(s, k):g}" for k in SETTINGS_INFO)).set(1)
         loop = asyncio.get_running_loop()
         for name in s.models:
             try:

@@ -16,9 +16,9 @@ from PIL import Image
 from loadtest.__main__ import main
 from loadtest.frames import KEYFRAMES, Bodies, camera_frames, load_keyframes, model_frames
 from loadtest.openloop import NOT_FINISHED, run_open_loop, schedule
+from loadtest.server import unused_port as free_port
 from loadtest.stats import summarize
 from model.world.camera import CAMERAS
-from service.bench import free_port
 from service.settings import Settings
 from tests.loadtest.conftest import FRAME_SIZE
 from tests.service.conftest import Server
@@ -188,3 +188,17 @@ def test_unreachable_url_is_refused(tmp_path, capsys):
     url = f"http://127.0.0.1:{free_port()}"  # nothing listens there
     assert main(["compare", "--url", url, "--out", str(tmp_path)]) == 2
     assert f"cannot reach {url}" in capsys.readouterr().err
+
+
+def test_loadtest_imports_no_service_module():
+    """DESIGN §2: the load test talks to the service over HTTP only (it may start it as a process)."""
+    import ast
+    from pathlib import Path
+
+    for path in Path(__file__).resolve().parents[2].joinpath("loadtest").glob("*.py"):
+        tree = ast.parse(path.read_text())
+        for node in ast.walk(tree):
+            names = [a.name for a in node.names] if isinstance(node, ast.Import) else []
+            if isinstance(node, ast.ImportFrom):
+                names = [node.module or ""]
+            assert not any(n == "service" or n.startswith("service.") for n in names), (path.name, names)
