@@ -354,8 +354,9 @@ def make_qa(sample: dict, rng: np.random.Generator) -> list[dict]:
         for i in order:
             if n >= want:
                 break
-            qa = gens[int(i)](scene, rng)
+            gen = gens[int(i)]
+            qa = gen(scene, rng)
             if qa is not None:
-                out.append({"category": cat, "template": gens[int(i)].__name__, "question": qa[0], "answer": qa[1]})
+                out.append({"category": cat, "template": gen.__name__, "question": qa[0], "answer": qa[1]})
                 n += 1
     return out

@@ -317,7 +317,7 @@ def safe_actions(sc: Scene, rng: np.random.Generator) -> QA:
     return _say(rng, "safe.q"), _say(rng, "safe.a", a=a, b=a[:1].lower() + a[1:])
 
 
-def _risk_qa(key: str, attr: str) -> Callable[[Scene, np.random.Generator], QA]:
+def _risk_qa(name: str, key: str, attr: str) -> Callable[[Scene, np.random.Generator], QA]:
     def gen(sc: Scene, rng: np.random.Generator) -> QA:
         row = sc.pick_tagged(rng)
         if row is None:
@@ -325,11 +325,12 @@ def _risk_qa(key: str, attr: str) -> Callable[[Scene, np.random.Generator], QA]:
         t = sc.tags[row]
         return _say(rng, key, t=t), _say(rng, "risk.a", t=t, p=getattr(sc, attr)[row])
 
+    gen.__name__ = name  # QA pairs name their template by it
     return gen
 
 
-risk_keep_speed = _risk_qa("risk_keep.q", "risk_keep")
-risk_brake = _risk_qa("risk_brake.q", "risk_brake")
+risk_keep_speed = _risk_qa("risk_keep_speed", "risk_keep.q", "risk_keep")
+risk_brake = _risk_qa("risk_brake", "risk_brake.q", "risk_brake")
 
 
 def collision_actions(sc: Scene, rng: np.random.Generator) -> QA:

@@ -340,9 +340,8 @@ def test_every_category_present_with_two_to_four_pairs():
         counts = {c: sum(qa["category"] == c for qa in qas) for c in CATEGORIES}
         assert all(2 <= n <= 4 for n in counts.values()), counts
         assert set(qa["category"] for qa in qas) == set(CATEGORIES)
-        assert all(
-            set(qa) == {"category", "template", "question", "answer"} and qa["question"] and qa["answer"] for qa in qas
-        )
+        keys = {"category", "template", "question", "answer"}
+        assert all(set(qa) == keys and qa["question"] and qa["answer"] for qa in qas)
         assert {"Predict the behavior of the ego vehicle.", "Describe the behavior of the ego vehicle."} & {
             qa["question"] for qa in qas
         }
@@ -390,3 +389,10 @@ def test_import_has_no_side_effects():
     code = "import model.world.qa as q; print(q._ref_ego2img.cache_info().currsize)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "0"
+
+
+def test_every_template_has_its_own_name():
+    from model.world.qa_templates import GENERATORS
+
+    names = [g.__name__ for gens in GENERATORS.values() for g in gens]
+    assert len(set(names)) == len(names), names
