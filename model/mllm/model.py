@@ -1,0 +1,106 @@
+"""The MLLM, top to bottom (DESIGN §4):
+
+    BEAM tokens (bev, agent, map, ego) --Q-formers--> scene tokens [B, 33, H]
+    [BOS; scene tokens; PLAN; prompt + answer tokens] --causal LM (inputs_embeds)--> hidden states
+    final hidden states --LM head--> next-token logits (VQA)
+    penultimate hidden state at PLAN --3 Linear + ReLU--> 3 commands x 6 waypoints (LLM ego planning)
+
+The scene encoder (a stage-1 ``Planner``) rides along, frozen in this stage, so a checkpoint
+answers from camera frames alone; training reads its tokens from a cache (``model.mllm.cache``).
+The PLAN token comes after every scene token, so under causal attention it sees the whole scene;
+its penultimate hidden state is the MLLM's ego feature that stage 2 distils into ``p_vis``.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor, nn
+
+from model.config import PlannerConfig
+from model.mllm.config import MLLMConfig
+from model.mllm.lm import build_lm, lm_width
+from model.mllm.qformer import SceneAdapter
+from model.planner import Planner
+
+BEAM_KEYS = {"bev": "bev_tokens", "agent": "agent_tokens", "map": "map_tokens", "ego": "ego_tokens"}
+
+
+def surrogate_head(dim: int, out: int) -> nn.Sequential:
+    """The paper's task heads: 3 Linear layers with ReLU."""
+    return nn.Sequential(nn.Linear(dim, dim), nn.ReLU(), nn.Linear(dim, dim), nn.ReLU(), nn.Linear(dim, out))
+
+
+class MLLM(nn.Module):
+    def __init__(self, cfg: MLLMConfig, planner_cfg: PlannerConfig, pad_id: int, bos_id: int, eos_id: int):
+        super().__init__()
+        self.cfg, self.planner_cfg = cfg, planner_cfg
+        self.bos_id = bos_id
+        self.planner = Planner(planner_cfg).requires_grad_(False)  # the scene encoder, frozen here
+        self.lm = build_lm(cfg.lm, pad_id, bos_id, eos_id)
+        h = lm_width(self.lm)
+        self.adapter = SceneAdapter(cfg, h)
+        self.plan_token = nn.Parameter(torch.randn(h) * 0.02)
+        self.plan_head = surrogate_head(h, cfg.modes * cfg.waypoints * 2)
+
+    @torch.no_grad()
+    def beam(self, images: Tensor, ego2img: Tensor, command: Tensor, prev_bev=None, has_prev=None) -> dict:
+        """Frames -> the BEAM tokens the Q-formers read (and the planner's own outputs)."""
+        self.planner.eval()
+        out = self.planner(images, ego2img, command, None, prev_bev, has_prev)
+        return {k: out[v] for k, v in BEAM_KEYS.items()} | {"planner": out}
+
+    def scene_embeds(self, beam: dict[str, Tensor], keep: Tensor | None = None) -> Tensor:
+        """BEAM tokens -> the LM's first positions [B, 2 + S, H]: BOS, scene tokens, PLAN.
+        ``keep`` [B] (0 or 1) zeroes a sample's scene tokens: the "blind" MLLM."""
+        scene = self.adapter(beam)  # [B, S, H]
+        if keep is not None:
+            scene = scene * keep.view(-1, 1, 1).to(scene.dtype)
+        b = scene.shape[0]
+        emb = self.lm.get_input_embeddings()
+        bos = emb(torch.full((b, 1), self.bos_id, dtype=torch.long, device=scene.device))
+        plan = self.plan_token.view(1, 1, -1).expand(b, -1, -1).to(scene.dtype)
+        return torch.cat([bos, scene, plan], 1)
+
+    def plan(self, ego_features: Tensor, command: Tensor) -> dict[str, Tensor]:
+        """ego_features [B, H] -> trajectories [B, 3, 6, 2] and the commanded trajectory [B, 6, 2]."""
+        cfg = self.cfg
+        b = ego_features.shape[0]
+        trajectories = self.plan_head(ego_features).reshape(b, cfg.modes, cfg.waypoints, 2).cumsum(2)
+        pick = command.long().view(b, 1, 1, 1).expand(-1, 1, cfg.waypoints, 2)
+        return {"trajectories": trajectories, "trajectory": trajectories.gather(1, pick).squeeze(1)}
+
+    def plan_only(
+        self, beam: dict[str, Tensor], command: Tensor, keep: Tensor | None = None
+    ) -> dict[str, Tensor]:
+        """The LLM planning head without any text: the LM reads [BOS; scene; PLAN] alone (what
+        dual mode runs). Returns ego_features [B, H], trajectories [B, 3, 6, 2], trajectory [B, 6, 2]."""
+        prefix = self.scene_embeds(beam, keep)
+        out = self.lm(inputs_embeds=prefix, output_hidden_states=True)
+        ego_features = out.hidden_states[-2][:, -1]
+        return {"ego_features": ego_features} | self.plan(ego_features, command)
+
+    def forward(
+        self,
+        beam: dict[str, Tensor],
+        input_ids: Tensor,
+        attention_mask: Tensor,
+        command: Tensor,
+        keep: Tensor | None = None,
+    ) -> dict[str, Tensor]:
+        """beam: the BEAM tokens (``beam``'s keys); input_ids / attention_mask [B, T] the text
+        after PLAN (prompt then answer, right-padded); command int64 [B]; keep [B] (see
+        ``scene_embeds``).
+
+        Returns text_logits [B, T, V] (position t predicts input_ids[:, t]), ego_features [B, H]
+        (the penultimate hidden state at PLAN), trajectories [B, 3, 6, 2], trajectory [B, 6, 2].
+        """
+        prefix = self.scene_embeds(beam, keep)  # [B, P, H]
+        p = prefix.shape[1]
+        text = self.lm.get_input_embeddings()(input_ids)  # [B, T, H]
+        mask = torch.cat([attention_mask.new_ones(attention_mask.shape[0], p), attention_mask], 1)
+        out = self.lm(
+            inputs_embeds=torch.cat([prefix, text], 1), attention_mask=mask, output_hidden_states=True
+        )
+        ego_features = out.hidden_states[-2][:, p - 1]  # [B, H] at PLAN
+        text_logits = out.logits[:, p - 1 : -1]  # [B, T, V]: shifted so position t predicts token t
+        return {"text_logits": text_logits, "ego_features": ego_features} | self.plan(ego_features, command)

@@ -1,0 +1,217 @@
+"""Train the MLLM branch over a frozen stage-1 scene encoder:
+``python -m model.train_mllm --init-from artifacts/tiny/checkpoint.pt --data DIR --out DIR``.
+
+The same habits as ``model.train``: a bar with loss and samples/s, a JSONL log, atomic
+checkpoints every few minutes with optimiser, scheduler, step and RNG (``--resume`` continues
+exactly), ``--device cuda``, DDP through ``torchrun``. The encoder is frozen in this stage, so its
+BEAM tokens are computed once (``model.mllm.cache``) and a step costs the Q-formers and the LM.
+The tokenizer is trained on the training split's QA (never val) unless ``--lm`` brings its own.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import torch
+import torch.distributed as dist
+from torch.utils.data import DataLoader
+
+from model.mllm.cache import BeamCache, ensure_cache
+from model.mllm.checkpoint import build_mllm, load_mllm, save_mllm
+from model.mllm.config import LMConfig, MLLMConfig
+from model.mllm.criterion import MLLMCriterion
+from model.mllm.data import QADataset, make_collate, qa_pairs
+from model.mllm.lm import resolve
+from model.mllm.tokenizer import load_tokenizer, train_tokenizer
+from model.train import build_optimizer, epoch_sampler, open_log, stop_requested
+from model.world.reader import WorldReader
+
+CHECKPOINT = "checkpoint.pt"
+
+
+def parse(argv: list[str] | None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog="python -m model.train_mllm", description=__doc__.split("\n")[0])
+    p.add_argument("--init-from", required=True, metavar="CKPT", help="the stage-1 planner (scene encoder)")
+    p.add_argument("--data", required=True, help="dataset folder written by `python -m model.world generate`")
+    p.add_argument("--out", required=True, help="run folder: checkpoint.pt, metrics.jsonl, tokenizer/")
+    p.add_argument(
+        "--lm", metavar="PATH", help="a local pretrained causal LM (folder or .gguf), trained with LoRA"
+    )
+    p.add_argument("--lm-hidden", type=int, default=LMConfig.hidden)
+    p.add_argument("--lm-layers", type=int, default=LMConfig.layers)
+    p.add_argument("--lm-heads", type=int, default=LMConfig.heads)
+    p.add_argument("--lm-ffn", type=int, default=LMConfig.ffn)
+    p.add_argument("--vocab-size", type=int, default=1024)
+    p.add_argument("--max-text", type=int, default=96, help="prompt + answer tokens kept per sequence")
+    p.add_argument("--steps", type=int, default=6000)
+    p.add_argument("--batch-size", type=int, default=16)
+    p.add_argument("--lr", type=float, default=5e-4)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--workers", type=int, default=0, help="data-loading processes")
+    p.add_argument("--checkpoint-minutes", type=float, default=5.0)
+    p.add_argument("--resume", action="store_true")
+    p.add_argument("--minutes", type=float, default=None, help="stop (with a checkpoint) after this long")
+    p.add_argument("--stop-at", type=int, default=None, help="stop (with a checkpoint) at this step")
+    return p.parse_args(argv)
+
+
+def setup(args, out_dir: Path, reader: WorldReader):
+    """(model, tokenizer, checkpoint state or None): the run's own MLLM when resuming, else a
+    fresh one over the planner's encoder."""
+    ckpt = out_dir / CHECKPOINT
+    if args.resume and ckpt.exists():
+        model, tokenizer, state = load_mllm(ckpt)
+        return model, tokenizer, state
+    from model.checkpoint import config_from
+
+    planner_state = torch.load(args.init_from, map_location="cpu", weights_only=False)
+    planner_cfg = config_from(planner_state)
+    if args.lm:
+        tokenizer = load_tokenizer(args.lm)
+    else:
+        tokenizer = train_tokenizer((t for _, qa in qa_pairs(reader) for t in (qa["question"], qa["answer"])),
+                                    args.vocab_size)  # fmt: skip
+        tokenizer.save_pretrained(out_dir / "tokenizer")
+    lm = LMConfig(hidden=args.lm_hidden, layers=args.lm_layers, heads=args.lm_heads, ffn=args.lm_ffn,
+                  vocab_size=len(tokenizer), pretrained=str(args.lm) if args.lm else None)  # fmt: skip
+    cfg = MLLMConfig(
+        name=f"mllm_{planner_cfg.name}",
+        token_dim=planner_cfg.dim,
+        bev_tokens=planner_cfg.bev_size[0] * planner_cfg.bev_size[1],
+        agent_tokens=planner_cfg.agent_queries,
+        map_tokens=planner_cfg.map_queries,
+        lm=lm,
+    )
+    model = build_mllm(cfg, planner_cfg, tokenizer)
+    model.planner.load_state_dict(planner_state["model"])
+    return model, tokenizer, None
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse(argv)
+    distributed = int(os.environ.get("WORLD_SIZE", "1")) > 1
+    if distributed:
+        dist.init_process_group("nccl" if args.device.startswith("cuda") else "gloo")
+    rank = dist.get_rank() if distributed else 0
+    out_dir = Path(args.out)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    ckpt = out_dir / CHECKPOINT
+    if ckpt.exists() and not args.resume:
+        print(f"{ckpt} exists: pass --resume to continue it, or choose another --out", file=sys.stderr)
+        return 2
+    try:
+        lm_path = resolve(args.lm) if args.lm else None
+    except FileNotFoundError as err:
+        print(f"--lm: {err}", file=sys.stderr)
+        return 2
+    for path, what in ((args.init_from, "--init-from: no checkpoint"), (lm_path, "--lm: no language model")):
+        if path and not Path(path).exists():
+            print(f"{what} at {path}", file=sys.stderr)
+            return 2
+    try:
+        reader = WorldReader(args.data, "train")
+        cache = BeamCache(ensure_cache(args.init_from, args.data, "train"))
+    except FileNotFoundError as err:
+        print(err, file=sys.stderr)
+        return 2
+    torch.manual_seed(args.seed + rank)
+    model, tokenizer, state = setup(args, out_dir, reader)
+    data = QADataset(reader, cache, tokenizer, args.max_text)
+    crit = MLLMCriterion(model.cfg)
+    model = model.to(args.device)
+    params = [p for p in model.parameters() if p.requires_grad]
+    opt, sched = build_optimizer_for(params, args)
+    step = 0
+    if state is not None:
+        opt.load_state_dict(state["optimizer"])
+        sched.load_state_dict(state["scheduler"])
+        torch.set_rng_state(state["rng"])
+        step = state["step"]
+    ddp = torch.nn.parallel.DistributedDataParallel(model) if distributed else model
+    world = dist.get_world_size() if distributed else 1
+    per_epoch = len(data) // (args.batch_size * world)
+    if per_epoch == 0:
+        print(f"{len(data)} QA pairs are fewer than one batch of {args.batch_size}", file=sys.stderr)
+        return 2
+    collate = make_collate(tokenizer.pad_token_id)
+    provenance = {"encoder": {"path": str(args.init_from), "sha256": cache.meta["sha256"],
+                              "version": cache.meta["version"]}, "args": vars(args)}  # fmt: skip
+
+    log = open_log(out_dir / "metrics.jsonl", step, rank)
+    bar = None
+    if rank == 0:
+        from tqdm import tqdm
+
+        bar = tqdm(total=args.steps, initial=step, unit="step", smoothing=0.05)
+    gen = torch.Generator()  # scene drops, reseeded per step so a resumed run draws the same
+    start = last_save = t0 = time.time()
+    stop_at = min(args.steps, args.stop_at or args.steps)
+    model.train()
+    model.planner.eval()  # frozen: its batch norms keep their statistics
+    while step < stop_at:
+        epoch = step // per_epoch
+        skip = 0 if distributed else (step % per_epoch) * args.batch_size
+        sampler = epoch_sampler(data, args.seed, epoch, skip, distributed)
+        loader = DataLoader(data, batch_size=args.batch_size, sampler=sampler, num_workers=args.workers,
+                            collate_fn=collate, drop_last=True)  # fmt: skip
+        for batch in loader:
+            batch = to_device(batch, args.device)
+            gen.manual_seed((args.seed * 1009 + rank) * 1_000_003 + step)
+            b = batch["input_ids"].shape[0]
+            keep = (torch.rand(b, generator=gen) >= model.cfg.scene_drop).float().to(args.device)
+            out = ddp(batch["beam"], batch["input_ids"], batch["attention_mask"], batch["command"], keep)
+            losses = crit(out, batch)
+            loss = crit.total(losses)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(params, 1.0)
+            opt.step()
+            sched.step()
+            step += 1
+            if rank == 0:
+                rate = args.batch_size * world / max(time.time() - t0, 1e-6)
+                t0 = time.time()
+                ce, l1 = losses["lm_ce"].item(), losses["llm_plan_l1"].item()
+                bar.set_postfix(
+                    loss=f"{loss.item():.3f}", ce=f"{ce:.3f}", l1=f"{l1:.2f}", samples_s=f"{rate:.1f}"
+                )
+                bar.update(1)
+                if step % 20 == 0 or step in (1, stop_at):
+                    row = {"step": step, "loss": loss.item(), "lr": sched.get_last_lr()[0]}
+                    log.write(json.dumps(row | {k: v.item() for k, v in losses.items()}) + "\n")
+                    log.flush()
+            late = args.minutes is not None and time.time() - start > 60 * args.minutes
+            if args.minutes is not None and stop_requested(late, distributed):
+                stop_at = step
+            if rank == 0 and (time.time() - last_save > 60 * args.checkpoint_minutes or step == stop_at):
+                extra = {"optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
+                         "rng": torch.get_rng_state()} | provenance  # fmt: skip
+                save_mllm(ckpt, model, tokenizer, step, extra)
+                last_save = time.time()
+            if step >= stop_at or step % per_epoch == 0:
+                break
+    if bar is not None:
+        bar.close()
+    log.close()
+    if distributed:
+        dist.destroy_process_group()
+    return 0
+
+
+def build_optimizer_for(params: list, args):
+    """``model.train``'s AdamW and warm-up-then-cosine schedule, over the parameters that train."""
+    return build_optimizer(torch.nn.ParameterList(params), args.lr, args.steps)
+
+
+def to_device(batch: dict, device: str) -> dict:
+    return {k: to_device(v, device) if isinstance(v, dict) else v.to(device) for k, v in batch.items()}
+
+
+if __name__ == "__main__":
+    sys.exit(main())
