@@ -38,7 +38,8 @@ def test_ship_writes_a_self_contained_folder(shipped, mllm_run):
 def test_evaluate_vqa_reports_every_method_and_the_plans(shipped, mllm_world, encoder_ckpt, tmp_path):
     out = tmp_path / "eval.json"
     args = ["--checkpoint", str(shipped / "checkpoint.pt"), "--data", str(mllm_world), "--split", "train",
-            "--encoder", str(encoder_ckpt), "--every", "4", "--max-new-tokens", "4", "--json", str(out)]  # fmt: skip
+            "--encoder", str(encoder_ckpt), "--every", "4", "--max-new-tokens", "4",
+            "--json", str(out)]  # fmt: skip
     assert evaluate_vqa(args) == 0
     report = json.loads(out.read_text())
     assert set(report["vqa"]) == {"mllm", "blind", "majority"}
