@@ -1,9 +1,13 @@
-"""The README's results tables, generated from the shipped evaluation JSON files, never typed:
-``python -m model.results [--artifacts artifacts] [--write README.md]``.
+"""The results tables of README.md and docs/results.md, generated from the shipped evaluation
+JSON files, never typed: ``python -m model.results [--artifacts artifacts] [--headline]
+[--write FILE]``.
 
 Reads ``<artifacts>/<model>/eval.json`` and ``eval_blank.json`` (written by ``model.evaluate``),
 prints the tables, and with ``--write`` replaces the block between the two RESULTS markers of
-the given file. ``--check`` exits 1 when that block is stale.
+the given file. ``--check`` exits 1 when that block is stale. The full tables (both protocols
+and the tagged splits) go to docs/results.md; ``--headline`` gives the README's view, the
+standardized protocol and the tagged splits (the zero-shot one beside the headline, DESIGN §5).
+Each view has its own BEGIN marker, naming the command that writes it.
 """
 
 from __future__ import annotations
@@ -16,7 +20,9 @@ from pathlib import Path
 from model.evaluate import CV
 from model.metrics import PROTOCOLS, metric_table
 
-BEGIN, END = "<!-- RESULTS:BEGIN (python -m model.results --write README.md) -->", "<!-- RESULTS:END -->"
+BEGIN = "<!-- RESULTS:BEGIN (python -m model.results --write docs/results.md) -->"  # the full tables
+HEADLINE_BEGIN = "<!-- RESULTS:BEGIN (python -m model.results --headline --write README.md) -->"
+END = "<!-- RESULTS:END -->"
 EVAL_FILES = ("eval.json", "eval_blank.json")
 
 
@@ -58,7 +64,8 @@ def subset_table(reports: list[dict], subsets: list[str]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def render(artifacts: Path) -> str:
+def render(artifacts: Path, headline: bool = False) -> str:
+    """The tables; ``headline`` leaves out the VAD protocol's."""
     reports = load_reports(artifacts)
     if not reports:
         raise FileNotFoundError(f"no {' or '.join(EVAL_FILES)} under {artifacts}/*/")
@@ -67,6 +74,8 @@ def render(artifacts: Path) -> str:
     parts = [f"Split `{split}` ({first[split]['samples']} samples); from "
              + ", ".join(f"`artifacts/{r['_file']}`" for r in reports) + ".\n"]  # fmt: skip
     for protocol in reversed(PROTOCOLS):  # the standardized protocol first: it is the bar
+        if headline and protocol != "standard":
+            continue
         parts.append(f"\n{split}, {protocol} protocol:\n\n")
         parts.append(metric_table(merged_rows(reports, split, protocol), protocol))
     subsets = [(s, row["samples"]) for s, row in first.items() if s != split]
@@ -77,12 +86,12 @@ def render(artifacts: Path) -> str:
     return "".join(parts)
 
 
-def replace_block(text: str, block: str) -> str:
-    if BEGIN not in text or END not in text:
-        raise ValueError(f"the file has no {BEGIN} ... {END} block")
-    head, rest = text.split(BEGIN, 1)
+def replace_block(text: str, block: str, begin: str = BEGIN) -> str:
+    if begin not in text or END not in text:
+        raise ValueError(f"the file has no {begin} ... {END} block")
+    head, rest = text.split(begin, 1)
     _, tail = rest.split(END, 1)
-    return f"{head}{BEGIN}\n{block}{END}{tail}"
+    return f"{head}{begin}\n{block}{END}{tail}"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -90,9 +99,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--artifacts", default="artifacts", type=Path)
     p.add_argument("--write", type=Path, help="replace the RESULTS block of this file")
     p.add_argument("--check", type=Path, help="exit 1 if this file's RESULTS block is stale")
+    p.add_argument("--headline", action="store_true", help="the README's view: no VAD-protocol table")
     args = p.parse_args(argv)
+    begin = HEADLINE_BEGIN if args.headline else BEGIN
     try:
-        block = render(args.artifacts)
+        block = render(args.artifacts, headline=args.headline)
     except FileNotFoundError as err:
         print(err, file=sys.stderr)
         return 2
@@ -102,14 +113,15 @@ def main(argv: list[str] | None = None) -> int:
             continue
         text = path.read_text()
         try:
-            new = replace_block(text, block)
+            new = replace_block(text, block, begin)
         except ValueError as err:
             print(f"{path}: {err}", file=sys.stderr)
             return 2
         if write:
             path.write_text(new)
         elif new != text:
-            print(f"{path}: the results block is stale; run python -m model.results --write {path}",
+            flag = " --headline" if args.headline else ""
+            print(f"{path}: the results block is stale; run python -m model.results{flag} --write {path}",
                   file=sys.stderr)  # fmt: skip
             return 1
     return 0
