@@ -7,12 +7,14 @@ can cause comes back as JSON ``{"detail": ..., "reason": ...}`` with a 4xx statu
 
 from __future__ import annotations
 
+import re
 import time
 from contextlib import asynccontextmanager
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
+from starlette.routing import compile_path
 
 from service.routers import health, models, plan, v2
 from service.settings import Settings
@@ -21,19 +23,47 @@ from service.state import ApiError, AppState
 _UNTIMED = {"/metrics", "/healthz", "/readyz", "/v2/health/live", "/v2/health/ready"}
 
 
+OTHER = "other"  # the one label value for whatever is not in a closed set
+MODES = ("", "vision", "dual")
+
+
+class Endpoints:
+    """The service's route templates (``/v2/models/{name}/infer``), read from its own OpenAPI
+    paths, and which one a request path matches, else ``other``: a metric label from a closed
+    set, whatever path a client makes up."""
+
+    def __init__(self, app: FastAPI):
+        self.app = app
+        self._patterns: list[tuple[str, re.Pattern]] | None = None
+
+    def __call__(self, path: str) -> str:
+        if self._patterns is None:  # after every router is included
+            self._patterns = [(t, compile_path(t)[0]) for t in self.app.openapi()["paths"]]
+        for template, pattern in self._patterns:
+            if pattern.match(path):
+                return template
+        return OTHER
+
+
+def closed(value: str, allowed) -> str:
+    return value if value in allowed else OTHER
+
+
 class RequestMetrics:
     """Pure ASGI middleware (cheaper than an ``@app.middleware`` one): times every request but
     the probes and scrapes, by endpoint, model, mode and status code, and counts those in flight.
-    The routers name the model and mode in ``request.state`` (the scope's "state" dict)."""
+    The routers name the model and mode in ``request.state`` (the scope's "state" dict). Every
+    label comes from a closed set (route templates, loaded models, modes, ``other``), so no
+    request can grow the scrape."""
 
-    def __init__(self, app, state: AppState):
-        self.app, self.state = app, state
+    def __init__(self, app, state: AppState, endpoints: Endpoints):
+        self.app, self.state, self.endpoints = app, state, endpoints
 
     async def __call__(self, scope, receive, send):
         metrics = self.state.metrics
         if scope["type"] != "http" or scope["path"] in _UNTIMED or metrics is None:
             return await self.app(scope, receive, send)
-        path, code, t0 = scope["path"], 500, time.perf_counter()
+        path, code, t0 = self.endpoints(scope["path"]), 500, time.perf_counter()
 
         async def send_and_note(message):
             nonlocal code
@@ -47,7 +77,9 @@ class RequestMetrics:
         finally:
             metrics.in_flight.labels(path).dec()
             named = scope.get("state", {})
-            labels = (path, named.get("model", ""), named.get("mode", ""), str(code))
+            model = named.get("model", "")
+            model = model if model == "" or model in self.state.models else OTHER
+            labels = (path, model, closed(named.get("mode", ""), MODES), str(code))
             metrics.request.labels(*labels).observe(time.perf_counter() - t0)
 
 
@@ -105,11 +137,14 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app = FastAPI(title="DiMA-serve", version="0.1.0", lifespan=lifespan,
                   description="Plans a trajectory from six camera frames.")  # fmt: skip
     app.state.dima = state
+    endpoints = Endpoints(app)
 
     def fail(request: Request, status: int, reason: str, message: str, headers=None) -> JSONResponse:
         if state.metrics is not None:
-            state.metrics.failures.labels(request.url.path, reason).inc()
-        return JSONResponse({"detail": message, "reason": reason}, status_code=status, headers=headers)
+            state.metrics.failures.labels(endpoints(request.url.path), reason).inc()
+        # the KServe V2 / Open Inference Protocol answers errors as {"error": ...}: its clients read that
+        key = "error" if request.url.path.startswith("/v2/") else "detail"
+        return JSONResponse({key: message, "reason": reason}, status_code=status, headers=headers)
 
     @app.exception_handler(ApiError)
     async def api_error(request: Request, err: ApiError):
@@ -123,5 +158,5 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     for router in (health.router, models.router, plan.router, v2.router):
         app.include_router(router)
     app.add_middleware(BodyLimit, limit=int(settings.max_body_mb * 2**20))
-    app.add_middleware(RequestMetrics, state=state)
+    app.add_middleware(RequestMetrics, state=state, endpoints=endpoints)
     return app

@@ -10,6 +10,7 @@ back the same way. This is what ``tritonclient.http`` sends by default.
 from __future__ import annotations
 
 import json
+import re
 
 import numpy as np
 from pydantic import BaseModel, Field, ValidationError
@@ -45,12 +46,28 @@ def _bad(message: str) -> ApiError:
     return ApiError(400, "bad_tensor", message)
 
 
+def check_values(name: str, arr: np.ndarray, commands: int) -> None:
+    """Values the graph cannot take get a 400, not an ONNX Runtime error: a command outside
+    0..commands-1 (negative ones too, which an index would wrap), has_prev outside [0, 1], and
+    floats that are not finite."""
+    if name == "command" and arr.size and (arr.min() < 0 or arr.max() >= commands):
+        raise _bad(
+            f"command: values {arr.min()}..{arr.max()} outside 0..{commands - 1} (right, left, straight)"
+        )
+    if arr.dtype.kind == "f" and not np.isfinite(arr).all():
+        raise _bad(f"{name}: values must be finite")
+    if name == "has_prev" and arr.size and (arr.min() < 0 or arr.max() > 1):
+        raise _bad("has_prev: values must be in [0, 1]")
+
+
 def parse_request(body: bytes, header_length: str | None) -> tuple[InferRequest, dict[str, bytes]]:
     """Split a body into its JSON header and the binary blobs of its inputs (by input name)."""
     if header_length is None:
         head, rest = body, b""
     else:
-        if not header_length.isdigit() or int(header_length) > len(body):
+        if not re.fullmatch(r"[0-9]{1,12}", header_length) or int(header_length) > len(
+            body
+        ):  # ASCII digits only
             raise _bad(f"{HEADER} {header_length!r} does not fit a body of {len(body)} bytes")
         head, rest = body[: int(header_length)], body[int(header_length) :]
     try:

@@ -12,7 +12,7 @@ from fastapi import APIRouter, Request, Response
 
 from service.deps import AuthDep, ReadyDep, StateDep
 from service.state import ApiError, AppState
-from service.tensors import DTYPES, HEADER, encode_response, parse_request, to_array
+from service.tensors import DTYPES, HEADER, check_values, encode_response, parse_request, to_array
 
 router = APIRouter(prefix="/v2", tags=["kserve-v2"])
 MAX_BATCH = 64
@@ -78,6 +78,7 @@ async def infer(name: str, request: Request, state: ReadyDep) -> Response:
         if t.shape[0] != batch or not 1 <= batch <= MAX_BATCH:
             raise ApiError(400, "bad_tensor", f"{n}: batch {t.shape[0]}; one batch in 1..{MAX_BATCH} for all")
         feed[n] = to_array(t, blobs.get(n))
+        check_values(n, feed[n], len(model.manifest["commands"]))
     wanted = [o.name for o in req.outputs] if req.outputs else model.outputs
     unknown = [o for o in wanted if o not in model.outputs]
     if unknown:

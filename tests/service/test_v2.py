@@ -5,6 +5,7 @@ from dataclasses import replace
 
 import httpx
 import numpy as np
+import pytest
 
 from model.config import TINY
 from model.planner import Planner
@@ -52,14 +53,14 @@ def test_infer_refuses_bad_tensors(server):
     inputs = _inputs()
     inputs[0]["shape"] = [2, 6, 3, 32, 47]
     r = httpx.post(f"{server.url}/v2/models/tiny/infer", json={"inputs": inputs}, timeout=30)
-    assert r.status_code == 400 and "images: shape" in r.json()["detail"]
+    assert r.status_code == 400 and "images: shape" in r.json()["error"]
     r = httpx.post(f"{server.url}/v2/models/tiny/infer", json={"inputs": _inputs()[:2]}, timeout=30)
-    assert r.status_code == 400 and "missing" in r.json()["detail"]
+    assert r.status_code == 400 and "missing" in r.json()["error"]
     inputs = _inputs()
     inputs[1]["data"][0] = float("nan")
     r = httpx.post(f"{server.url}/v2/models/tiny/infer", content=json.dumps({"inputs": inputs}),  # NaN token
                    headers={"content-type": "application/json"}, timeout=30)  # fmt: skip
-    assert r.status_code == 400 and "NaN" in r.json()["detail"]
+    assert r.status_code == 400 and "NaN" in r.json()["error"]
 
 
 def _triton_inputs(http, batch=2):
@@ -110,3 +111,42 @@ def test_binary_request_that_does_not_add_up_is_refused(server):
                        headers={"Inference-Header-Content-Length": length})  # fmt: skip
         assert r.status_code == 400 and r.json()["reason"] == "bad_tensor", r.text
     assert httpx.get(f"{server.url}/v2/health/ready").status_code == 200
+
+
+@pytest.mark.parametrize("command", [3, 7, -1, -4, 2**40])
+def test_command_out_of_range_is_a_400_not_a_500(server, command):
+    inputs = _inputs()
+    next(t for t in inputs if t["name"] == "command")["data"][0] = command
+    r = httpx.post(f"{server.url}/v2/models/tiny/infer", json={"inputs": inputs}, timeout=30)
+    assert r.status_code == 400 and "command" in r.json()["error"], r.text
+
+
+def test_binary_infinity_and_bad_has_prev_are_refused(server):
+    for name, value in (("ego2img", np.inf), ("has_prev", 2.0), ("prev_bev", -np.inf)):
+        inputs = _inputs()
+        next(t for t in inputs if t["name"] == name)["data"][0] = value
+        body = json.dumps({"inputs": inputs}, allow_nan=True).replace("Infinity", "1e999")  # JSON has no inf
+        r = httpx.post(f"{server.url}/v2/models/tiny/infer", content=body,
+                       headers={"content-type": "application/json"}, timeout=30)  # fmt: skip
+        assert r.status_code == 400 and name in r.json()["error"], (name, r.text)
+
+
+def test_non_ascii_digit_header_length_is_a_400(server):
+    """"²" passes str.isdigit and then fails int(): it used to reach a 500."""
+    head = json.dumps({"inputs": []}).encode()
+    r = httpx.post(f"{server.url}/v2/models/tiny/infer", content=head, timeout=30,
+                   headers={"Inference-Header-Content-Length": b"\xb2"})  # latin-1 "²"
+    assert r.status_code == 400 and r.json()["reason"] == "bad_tensor", r.text
+
+
+def test_v2_errors_reach_tritonclient_as_its_own_exception(server):
+    """The protocol's {"error": ...} body: tritonclient raises InferenceServerException with it."""
+    import tritonclient.http as triton
+    from tritonclient.utils import InferenceServerException
+
+    client = triton.InferenceServerClient(server.url.removeprefix("http://"))
+    inputs = _bound(triton)
+    command = next(t for t in inputs if t.name() == "command")
+    command.set_data_from_numpy(np.array([5, 0], np.int64))
+    with pytest.raises(InferenceServerException, match="command"):
+        client.infer("tiny", inputs)
