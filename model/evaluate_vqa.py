@@ -28,6 +28,7 @@ from model.mllm.cache import BeamCache, ensure_cache
 from model.mllm.checkpoint import load_mllm
 from model.mllm.generate import greedy_batch
 from model.mllm.metrics import vqa_scores
+from model.mllm.report import vqa_markdown
 from model.mllm.tokenizer import prompt_text
 from model.world.reader import WorldReader
 
@@ -115,35 +116,6 @@ def gains(records: dict[str, list[dict]], scenes: np.ndarray) -> dict:
             row[base] = 100 * correct(records[base], kt).mean()
         out["templates"][t] = row
     return out
-
-
-def vqa_markdown(scores: dict[str, dict], gain: dict, title: str) -> str:
-    head = "| category | method | closed acc. % | BLEU-4 | ROUGE-L | CIDEr | tag P / R % |"
-    lines = [f"### {title}", "", head, "|---|---|---:|---:|---:|---:|---:|"]
-
-    def f(v) -> str:
-        return "-" if v is None or (isinstance(v, float) and np.isnan(v)) else f"{v:.1f}"
-
-    for cat in scores["mllm"]["categories"]:
-        for method, s in scores.items():
-            c = s["categories"][cat]
-            lines.append(f"| {cat} | {method} | {f(c['closed_acc'])} | {f(c['bleu4'])} | {f(c['rougeL'])} | "
-                         f"{f(c['cider'])} | {f(c['tag_precision'])} / {f(c['tag_recall'])} |")  # fmt: skip
-    lines += ["", "Seeing MLLM's gain in closed accuracy on perception and prediction (points, 95% interval "
-              "over scenes):", ""]  # fmt: skip
-    for base, g in gain["scene_categories"].items():
-        lines.append(
-            f"- over {base}: {g['gain']:+.1f} [{g['low']:+.1f}, {g['high']:+.1f}] ({g['pairs']} pairs)"
-        )
-    lines += [
-        "",
-        "| template | category | pairs | MLLM % | blind % | majority % |",
-        "|---|---|---:|---:|---:|---:|",
-    ]
-    for t, r in gain["templates"].items():
-        lines.append(f"| {t} | {r['category']} | {r['pairs']} | {r['mllm']:.1f} | {r['blind']:.1f} | "
-                     f"{r['majority']:.1f} |")  # fmt: skip
-    return "\n".join(lines) + "\n"
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -24,6 +24,7 @@ BEGIN = "<!-- RESULTS:BEGIN (python -m model.results --write docs/results.md) --
 HEADLINE_BEGIN = "<!-- RESULTS:BEGIN (python -m model.results --headline --write README.md) -->"
 END = "<!-- RESULTS:END -->"
 EVAL_FILES = ("eval.json", "eval_blank.json")
+VQA_FILE = "eval_vqa.json"  # model.evaluate_vqa's report of an MLLM
 
 
 def load_reports(artifacts: Path) -> list[dict]:
@@ -83,6 +84,11 @@ def render(artifacts: Path, headline: bool = False) -> str:
         parts.append(f"\nTargeted and long-tail splits (and {split} less the zero-shot ones, where it has "
                      "them), standardized L2 Ave_all (m) / Col. Ave_all (%):\n\n")  # fmt: skip
         parts.append(subset_table(reports, subsets))
+    for path in sorted(artifacts.glob(f"*/{VQA_FILE}")):  # the MLLMs: VQA and their planning head
+        from model.mllm.report import vqa_section  # only where an MLLM has been evaluated
+
+        source = f"artifacts/{path.parent.name}/{VQA_FILE}"
+        parts.append("\nMLLM, VQA: " + vqa_section(json.loads(path.read_text()), source, headline))
     return "".join(parts)
 
 

@@ -47,6 +47,22 @@ def test_evaluate_vqa_reports_every_method_and_the_plans(shipped, mllm_world, en
     rows = report["plans"]["train"]["standard"]
     assert {"constant velocity", "tiny (stage 1)", "mllm_tiny LLM head"} <= set(rows)
 
+    # make results puts it beside the planners: the headline view, and the full one with each template
+    from pathlib import Path
+
+    from model.results import render
+
+    art = tmp_path / "artifacts"
+    (art / "tiny").mkdir(parents=True)
+    (art / "mllm_tiny").mkdir()
+    shipped_eval = Path(__file__).resolve().parents[3] / "artifacts" / "tiny" / "eval.json"
+    (art / "tiny" / "eval.json").write_text(shipped_eval.read_text())
+    (art / "mllm_tiny" / "eval_vqa.json").write_text(out.read_text())
+    headline, full = render(art, headline=True), render(art)
+    for text in (headline, full):
+        assert "MLLM, VQA" in text and "| perception | mllm |" in text and "| mllm_tiny LLM head |" in text
+    assert "| template |" in full and "| template |" not in headline
+
 
 def test_evaluate_vqa_refuses_a_missing_encoder(shipped, mllm_world, tmp_path, capsys):
     args = ["--checkpoint", str(shipped / "checkpoint.pt"), "--data", str(mllm_world), "--split", "train",
