@@ -98,6 +98,7 @@ async def plan(
     state.metrics.queue.labels(model_name, "vision").observe(info.queue_s)
     state.metrics.inference.labels(model_name, "vision").observe(info.inference_s)
     state.metrics.planned(model_name, "vision")
+    state.stats[model_name].ok(time.perf_counter() - t0, info.queue_s, info.inference_s)
 
     times, traj = model.waypoint_times, out["trajectory"]
     total_s = time.perf_counter() - t0

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+from collections import defaultdict
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
@@ -15,6 +16,7 @@ from service.batcher import MicroBatcher
 from service.metrics import SETTINGS_INFO, ServiceMetrics
 from service.models import ModelLoadError, ServedModel, load_model
 from service.settings import Settings
+from service.stats import ModelStats
 from service.streams import StreamStates
 
 log = logging.getLogger("dima.service")
@@ -39,6 +41,9 @@ class AppState:
     decoding: ThreadPoolExecutor | None = None
     ready: bool = False
     load_errors: dict[str, str] = field(default_factory=dict)  # model -> why it did not load
+    stats: dict[str, ModelStats] = field(
+        default_factory=lambda: defaultdict(ModelStats)
+    )  # Triton's statistics
 
     async def start(self) -> None:
         s = self.settings

@@ -7,6 +7,7 @@ inference executor, never on the event loop.
 from __future__ import annotations
 
 import asyncio
+import time
 
 from fastapi import APIRouter, Request, Response
 
@@ -34,6 +35,41 @@ def live() -> dict:
 def ready(state: StateDep, response: Response) -> dict:
     response.status_code = 200 if state.ready else 503
     return {"ready": state.ready}
+
+
+@router.get("")
+def server_metadata() -> dict:
+    """Triton's server metadata (``get_server_metadata``): name, version, protocol extensions."""
+    return {"name": "dima-serve", "version": "0.1.0",
+            "extensions": ["binary_tensor_data", "model_configuration", "statistics"]}  # fmt: skip
+
+
+@router.get("/models/stats", dependencies=[AuthDep])
+def all_stats(state: StateDep) -> dict:
+    return {"model_stats": [state.stats[n].as_triton(n, m.version) for n, m in sorted(state.models.items())]}
+
+
+@router.get("/models/{name}/stats", dependencies=[AuthDep])
+def model_stats(name: str, state: StateDep) -> dict:
+    """Triton's statistics extension (``get_inference_statistics``), over /plan and V2 infer."""
+    model = _model(state, name)
+    return {"model_stats": [state.stats[name].as_triton(name, model.version)]}
+
+
+@router.get("/models/{name}/config", dependencies=[AuthDep])
+def model_config(name: str, state: StateDep) -> dict:
+    """Triton's model configuration extension (``get_model_config``): the graph's inputs and
+    outputs with the batch axis left out of ``dims``, as Triton writes a batching model's."""
+    model = _model(state, name)
+    m = model.manifest
+
+    def tensor(s: dict) -> dict:
+        return {"name": s["name"], "data_type": f"TYPE_{DTYPES[s['dtype']]}", "dims": list(s["shape"][1:])}
+
+    inputs = [tensor(s) for s in m["inputs"] if s["name"] in model.inputs]
+    outputs = [tensor(s) for s in m["outputs"]]
+    return {"name": name, "platform": "onnxruntime_onnx", "backend": "onnxruntime",
+            "max_batch_size": MAX_BATCH, "input": inputs, "output": outputs}  # fmt: skip
 
 
 @router.get("/models/{name}", dependencies=[AuthDep])
@@ -87,7 +123,10 @@ async def infer(name: str, request: Request, state: ReadyDep) -> Response:
     asked = {o.name: o.parameters.get("binary_data", everything) for o in req.outputs or []}
     binary = {n for n in wanted if asked.get(n, everything)}
     loop = asyncio.get_running_loop()
+    t0 = time.perf_counter()
     results = await loop.run_in_executor(state.inference, lambda: model.session.run(wanted, feed))
+    took = time.perf_counter() - t0
+    state.stats[name].ok(took, 0.0, took, batch)
     head = {"model_name": name, "model_version": model.version, "id": req.id}
     content, headers = encode_response(head, dict(zip(wanted, results, strict=True)), binary)
     return Response(content, headers=headers)

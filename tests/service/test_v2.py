@@ -132,10 +132,14 @@ def test_binary_infinity_and_bad_has_prev_are_refused(server):
 
 
 def test_non_ascii_digit_header_length_is_a_400(server):
-    """"²" passes str.isdigit and then fails int(): it used to reach a 500."""
+    """ "²" passes str.isdigit and then fails int(): it used to reach a 500."""
     head = json.dumps({"inputs": []}).encode()
-    r = httpx.post(f"{server.url}/v2/models/tiny/infer", content=head, timeout=30,
-                   headers={"Inference-Header-Content-Length": b"\xb2"})  # latin-1 "²"
+    r = httpx.post(
+        f"{server.url}/v2/models/tiny/infer",
+        content=head,
+        timeout=30,
+        headers={"Inference-Header-Content-Length": b"\xb2"},
+    )  # latin-1 "²"
     assert r.status_code == 400 and r.json()["reason"] == "bad_tensor", r.text
 
 
@@ -150,3 +154,21 @@ def test_v2_errors_reach_tritonclient_as_its_own_exception(server):
     command.set_data_from_numpy(np.array([5, 0], np.int64))
     with pytest.raises(InferenceServerException, match="command"):
         client.infer("tiny", inputs)
+
+
+def test_tritonclient_server_metadata_model_config_and_statistics(server):
+    import tritonclient.http as triton
+
+    client = triton.InferenceServerClient(server.url.removeprefix("http://"))
+    meta = client.get_server_metadata()
+    assert meta["name"] == "dima-serve" and "statistics" in meta["extensions"]
+    config = client.get_model_config("tiny")
+    images = next(t for t in config["input"] if t["name"] == "images")
+    assert images == {"name": "images", "data_type": "TYPE_UINT8", "dims": [6, 3, 32, 48]}
+    assert config["max_batch_size"] >= 1 and any(t["name"] == "trajectory" for t in config["output"])
+    before = client.get_inference_statistics("tiny")["model_stats"][0]["inference_count"]
+    client.infer("tiny", _bound(triton))  # a batch of two
+    stats = client.get_inference_statistics("tiny")["model_stats"][0]
+    assert stats["inference_count"] == before + 2 and stats["inference_stats"]["success"]["ns"] > 0
+    every = client.get_inference_statistics()["model_stats"]
+    assert {s["name"] for s in every} == {"tiny", "base"}
