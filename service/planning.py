@@ -80,7 +80,10 @@ async def plan(
     decode_s = time.perf_counter() - td
     state.metrics.decode.labels(model_name).observe(decode_s)
 
-    prev = state.streams.get(model_name, meta.stream_id) if (meta.stream_id and model.temporal) else None
+    prev, why = None, "no_stream" if not meta.stream_id else "not_temporal"
+    if meta.stream_id and model.temporal:
+        prev, why = state.streams.previous(model_name, meta.stream_id, meta.timestamp,
+                                           state.settings.stream_max_gap_s)  # fmt: skip
     status = None if meta.ego_status is None else np.asarray(meta.ego_status, np.float32)
     item = PlanInput(images, ego2img, meta.command_index, status, prev)
     remaining = state.settings.deadline_ms / 1e3 - (time.perf_counter() - t0)
@@ -94,7 +97,7 @@ async def plan(
     except DeadlineExceeded:
         raise ApiError(504, "deadline", f"no plan within {state.settings.deadline_ms:g} ms") from None
     if meta.stream_id and model.temporal:
-        state.streams.put(model_name, meta.stream_id, out["bev"])
+        state.streams.put(model_name, meta.stream_id, out["bev"], meta.timestamp)
     state.metrics.queue.labels(model_name, "vision").observe(info.queue_s)
     state.metrics.inference.labels(model_name, "vision").observe(info.inference_s)
     state.metrics.planned(model_name, "vision")
@@ -107,7 +110,8 @@ async def plan(
     response = PlanResponse(
         model=model_name, version=model.version, mode="vision", command=meta.command,
         waypoints=[Waypoint(t=t, x=float(x), y=float(y)) for t, (x, y) in zip(times, traj, strict=True)],
-        stream_id=meta.stream_id, used_previous_frame=prev is not None, batch_size=info.batch_size,
+        stream_id=meta.stream_id, used_previous_frame=prev is not None, previous_frame=why,
+        batch_size=info.batch_size,
         timing=timing,
     )  # fmt: skip
     if prev is not None and "ego_motion" in out:

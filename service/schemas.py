@@ -15,6 +15,9 @@ Command = Literal["right", "left", "straight"]
 EGO_STATUS_LIMITS = (50.0, 15.0, 2.0)
 
 
+PreviousFrame = Literal["fused", "no_stream", "not_temporal", "first_frame", "gap", "not_after_previous"]
+
+
 class PlanMeta(BaseModel):
     """What accompanies the frames (the ``meta`` part of a multipart request)."""
 
@@ -27,6 +30,11 @@ class PlanMeta(BaseModel):
     stream_id: str | None = Field(
         None, min_length=1, max_length=128,
         description="one id per vehicle: consecutive keyframes (2 Hz, as trained) fuse the previous BEV",
+    )  # fmt: skip
+    timestamp: float | None = Field(
+        None, ge=0, le=1e12, allow_inf_nan=False,
+        description="seconds, monotonic per stream: the previous state is fused only when this frame "
+        "follows it within the server's stream_max_gap_s (default 0.75 s; keyframes are 0.5 s apart)",
     )  # fmt: skip
     ego2img: list[list[list[float]]] | None = Field(
         None, description="6 x 4 x 4 projections for the sent image size, in camera order (default: the rig)"
@@ -106,6 +114,11 @@ class PlanResponse(BaseModel):
     waypoints: list[Waypoint] = Field(description="the planned trajectory")
     stream_id: str | None = None
     used_previous_frame: bool = Field(description="whether the stream's previous BEV was fused")
+    previous_frame: PreviousFrame = Field(
+        description="why or why not: fused, no_stream (no stream_id), not_temporal (the model fuses "
+        "nothing), first_frame (none kept: new, expired or evicted), gap (the timestamp is more than "
+        "stream_max_gap_s after the previous one), not_after_previous (a repeated or older timestamp)"
+    )  # fmt: skip
     batch_size: int = Field(description="requests that shared this inference call")
     timing: Timing
     ego_motion: EgoMotion | None = Field(

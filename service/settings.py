@@ -35,4 +35,8 @@ class Settings(BaseSettings):
     api_key: SecretStr | None = Field(None, description="bearer key for all but health, metrics")
     max_streams: int = Field(1024, ge=0, description="stream states kept (LRU)")
     stream_ttl_s: float = Field(30.0, gt=0, description="a stream silent this long is forgotten")
+    stream_max_gap_s: float = Field(
+        0.75, gt=0, description="frames with timestamps fuse the previous state only within this gap "
+        "(one 2 Hz keyframe, 0.5 s, plus slack)"
+    )  # fmt: skip
     warmup_runs: int = Field(3, ge=0, le=100, description="inference runs per model before ready")

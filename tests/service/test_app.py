@@ -52,6 +52,22 @@ def test_stream_fuses_the_previous_frame(server, scene_jpegs):
     assert 'dima_stream_states{model="tiny"} 1.0' in metrics
 
 
+def test_stream_timestamps_fuse_only_the_next_keyframe(server, scene_jpegs):
+    def send(k: int, t: float) -> dict:
+        return post(server, scene_jpegs[k], {**META, "stream_id": "car-ts", "timestamp": t}).json()
+
+    assert send(0, 100.0)["previous_frame"] == "first_frame"
+    second = send(1, 100.5)
+    assert second["previous_frame"] == "fused" and second["used_previous_frame"]
+    late = send(2, 125.0)  # 25 s after: fused as if 0.5 s later, the plan moved; now it starts fresh
+    assert late["previous_frame"] == "gap" and not late["used_previous_frame"]
+    assert send(3, 125.0)["previous_frame"] == "not_after_previous"  # a repeated timestamp
+    assert send(3, 125.5)["previous_frame"] == "fused"
+    assert post(server, scene_jpegs[0]).json()["previous_frame"] == "no_stream"
+    r = post(server, scene_jpegs[0], {**META, "stream_id": "car-ts", "timestamp": -1})
+    assert r.status_code == 422 and "timestamp" in r.text
+
+
 def test_a_batched_result_equals_the_result_alone(server, scene_jpegs):
     alone = [waypoints(post(server, f).json()) for f in scene_jpegs[:4]]
     with concurrent.futures.ThreadPoolExecutor(4) as pool:

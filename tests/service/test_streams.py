@@ -53,3 +53,19 @@ def test_frame_rate_window_stays_bounded_without_scrapes():
         fps.add("tiny", "vision", 1)
     assert len(fps._events[("tiny", "vision")]) <= FPS_WINDOW_S / 0.1 + 1
     assert abs(fps.rates()[("tiny", "vision")] - 10.0) < 0.2
+
+
+def test_timestamps_decide_whether_the_previous_state_is_fused():
+    s = StreamStates(max_streams=10, ttl_s=100, clock=Clock())
+    assert s.previous("tiny", "car", 10.0, 0.75) == (None, "first_frame")
+    s.put("tiny", "car", np.ones(2), 10.0)
+    bev, why = s.previous("tiny", "car", 10.5, 0.75)
+    assert why == "fused" and bev is not None
+    assert s.previous("tiny", "car", 35.0, 0.75) == (None, "gap")  # 25 s later: not the next keyframe
+    assert s.previous("tiny", "car", 10.0, 0.75) == (None, "not_after_previous")  # repeated
+    assert s.previous("tiny", "car", 9.5, 0.75) == (None, "not_after_previous")  # older
+    assert s.previous("tiny", "car", None, 0.75)[1] == "fused"  # no timestamp: consecutive, as before
+    assert not s.put("tiny", "car", np.zeros(2), 9.5)  # a late frame does not replace the newer state
+    np.testing.assert_array_equal(s.get("tiny", "car"), [1.0, 1.0])
+    assert s.put("tiny", "car", np.zeros(2), 10.5)
+    assert s.previous("tiny", "car", 11.0, 0.75)[1] == "fused"
