@@ -14,6 +14,7 @@ from contextlib import asynccontextmanager
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
+from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.routing import compile_path
 
 from service.routers import health, models, plan, v2
@@ -23,6 +24,7 @@ from service.state import ApiError, AppState
 _UNTIMED = {"/metrics", "/healthz", "/readyz", "/v2/health/live", "/v2/health/ready"}
 
 
+HTTP_REASONS = {400: "bad_request", 404: "not_found", 405: "method_not_allowed", 413: "too_large"}
 OTHER = "other"  # the one label value for whatever is not in a closed set
 MODES = ("", "vision", "dual")
 
@@ -88,8 +90,8 @@ class BodyLimit:
     or not the client declared its length. The body is read up front (at most ``limit`` bytes
     held) and replayed to the app, so nothing downstream handles an oversized stream."""
 
-    def __init__(self, app, limit: int):
-        self.app, self.limit = app, limit
+    def __init__(self, app, limit: int, state: AppState, endpoints: Endpoints):
+        self.app, self.limit, self.state, self.endpoints = app, limit, state, endpoints
 
     async def __call__(self, scope, receive, send):
         if scope["type"] != "http":
@@ -119,8 +121,11 @@ class BodyLimit:
         await self.app(scope, replay, send)
 
     async def _refuse(self, scope, send):
+        if self.state.metrics is not None:
+            self.state.metrics.failures.labels(self.endpoints(scope["path"]), "too_large").inc()
         mb = self.limit / 2**20
-        body = JSONResponse({"detail": f"body over {mb:.3g} MiB", "reason": "too_large"}, status_code=413)
+        key = "error" if scope["path"].startswith("/v2/") else "detail"  # the V2 protocol's error form
+        body = JSONResponse({key: f"body over {mb:.3g} MiB", "reason": "too_large"}, status_code=413)
         await body(scope, None, send)
 
 
@@ -150,6 +155,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     async def api_error(request: Request, err: ApiError):
         return fail(request, err.status, err.reason, err.message, err.headers)
 
+    @app.exception_handler(StarletteHTTPException)
+    async def http_error(request: Request, err: StarletteHTTPException):
+        # the framework's own 4xx (unknown route, wrong method, unreadable multipart): a reason, counted
+        reason = HTTP_REASONS.get(err.status_code, f"http_{err.status_code}")
+        return fail(request, err.status_code, reason, str(err.detail), getattr(err, "headers", None))
+
     @app.exception_handler(RequestValidationError)
     async def validation_error(request: Request, err: RequestValidationError):
         msg = "; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in err.errors())
@@ -157,6 +168,6 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     for router in (health.router, models.router, plan.router, v2.router):
         app.include_router(router)
-    app.add_middleware(BodyLimit, limit=int(settings.max_body_mb * 2**20))
+    app.add_middleware(BodyLimit, limit=int(settings.max_body_mb * 2**20), state=state, endpoints=endpoints)
     app.add_middleware(RequestMetrics, state=state, endpoints=endpoints)
     return app

@@ -177,3 +177,13 @@ def test_api_key_and_body_limit(model_repo, scene_jpegs):
         r = httpx.post(f"{s.url}/plan", content=chunks, headers=headers)
         assert r.status_code == 413
         assert json.loads(httpx.get(f"{s.url}/readyz").text)["ready"]
+        # the framework's own 4xx carry a reason too, and every refusal is counted
+        r = httpx.get(f"{s.url}/no/such/route")
+        assert r.status_code == 404 and r.json()["reason"] == "not_found"
+        r = httpx.get(f"{s.url}/plan")
+        assert r.status_code == 405 and r.json()["reason"] == "method_not_allowed"
+        failures = httpx.get(f"{s.url}/metrics").text
+        counted = ('{endpoint="/plan",reason="too_large"} 2.0', '{endpoint="other",reason="not_found"} 1.0',
+                   '{endpoint="/plan",reason="method_not_allowed"} 1.0')  # fmt: skip
+        for line in counted:
+            assert "dima_request_failures_total" + line in failures, line
