@@ -17,11 +17,14 @@ from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.routing import compile_path
 
+from service.deps import key_error
 from service.routers import health, models, plan, v2
 from service.settings import Settings
 from service.state import ApiError, AppState
 
 _UNTIMED = {"/metrics", "/healthz", "/readyz", "/v2/health/live", "/v2/health/ready"}
+_OPEN = _UNTIMED | {"/openapi.json", "/v2"}  # no API key needed: probes, the scrape, the schema
+_OPEN_PREFIXES = ("/docs", "/redoc")
 
 
 HTTP_REASONS = {400: "bad_request", 404: "not_found", 405: "method_not_allowed", 413: "too_large"}
@@ -86,30 +89,41 @@ class RequestMetrics:
 
 
 class BodyLimit:
-    """Pure ASGI middleware: a body over ``limit`` bytes gets 413 before the app sees it, whether
-    or not the client declared its length. The body is read up front (at most ``limit`` bytes
-    held) and replayed to the app, so nothing downstream handles an oversized stream."""
+    """Pure ASGI middleware, before any body is read: a request without the API key (where one
+    is set) gets 401, and one beyond ``max_uploads`` bodies being received at once gets 503 with
+    Retry-After, so neither an unauthenticated nor a flood of uploads holds memory. Then a body
+    over ``limit`` bytes gets 413, whether or not the client declared its length. The body is read
+    up front (at most ``limit`` bytes held) and replayed to the app, so nothing downstream handles
+    an oversized stream."""
 
     def __init__(self, app, limit: int, state: AppState, endpoints: Endpoints):
         self.app, self.limit, self.state, self.endpoints = app, limit, state, endpoints
+        self.uploading = 0  # bodies being received now (the event loop's own counter: no lock)
 
     async def __call__(self, scope, receive, send):
         if scope["type"] != "http":
             return await self.app(scope, receive, send)
-        declared = dict(scope.get("headers") or []).get(b"content-length")
-        if declared is not None and declared.isdigit() and int(declared) > self.limit:
-            return await self._refuse(scope, send)
-        chunks, size, more = [], 0, True
-        while more:
-            message = await receive()
-            if message["type"] != "http.request":  # the client went away
-                return
-            chunks.append(message.get("body", b""))
-            size += len(chunks[-1])
-            more = message.get("more_body", False)
-            if size > self.limit:
-                return await self._refuse(scope, send)
-        body, replayed = b"".join(chunks), False
+        headers = dict(scope.get("headers") or [])
+        key = self.state.settings.api_key
+        if key is not None and scope["path"] not in _OPEN and not scope["path"].startswith(_OPEN_PREFIXES):
+            err = key_error(headers.get(b"authorization", b"").decode("latin-1"), key.get_secret_value())
+            if err is not None:
+                return await self._answer(scope, send, err)
+        if scope["method"] not in ("POST", "PUT", "PATCH"):
+            return await self.app(scope, receive, send)
+        if self.uploading >= self.state.settings.max_uploads:
+            busy = ApiError(
+                503, "busy", f"{self.uploading} uploads in progress; retry shortly", {"Retry-After": "1"}
+            )
+            return await self._answer(scope, send, busy)
+        self.uploading += 1
+        try:  # counted while the body arrives, not while it is planned
+            body = await self._read(scope, receive, send, headers)
+        finally:
+            self.uploading -= 1
+        if body is None:  # refused, or the client went away
+            return
+        replayed = False
 
         async def replay():
             nonlocal replayed
@@ -120,13 +134,34 @@ class BodyLimit:
 
         await self.app(scope, replay, send)
 
-    async def _refuse(self, scope, send):
+    async def _answer(self, scope, send, err: ApiError) -> None:
         if self.state.metrics is not None:
-            self.state.metrics.failures.labels(self.endpoints(scope["path"]), "too_large").inc()
-        mb = self.limit / 2**20
-        key = "error" if scope["path"].startswith("/v2/") else "detail"  # the V2 protocol's error form
-        body = JSONResponse({key: f"body over {mb:.3g} MiB", "reason": "too_large"}, status_code=413)
+            self.state.metrics.failures.labels(self.endpoints(scope["path"]), err.reason).inc()
+        key = "error" if scope["path"].startswith("/v2/") else "detail"
+        body = JSONResponse(
+            {key: err.message, "reason": err.reason}, status_code=err.status, headers=err.headers
+        )
         await body(scope, None, send)
+
+    async def _read(self, scope, receive, send, headers: dict) -> bytes | None:
+        declared = headers.get(b"content-length")
+        if declared is not None and declared.isdigit() and int(declared) > self.limit:
+            return await self._refuse(scope, send)
+        chunks, size, more = [], 0, True
+        while more:
+            message = await receive()
+            if message["type"] != "http.request":  # the client went away
+                return None
+            chunks.append(message.get("body", b""))
+            size += len(chunks[-1])
+            more = message.get("more_body", False)
+            if size > self.limit:
+                return await self._refuse(scope, send)
+        return b"".join(chunks)
+
+    async def _refuse(self, scope, send) -> None:
+        mb = self.limit / 2**20
+        await self._answer(scope, send, ApiError(413, "too_large", f"body over {mb:.3g} MiB"))
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:

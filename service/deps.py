@@ -20,17 +20,24 @@ def require_ready(state: Annotated[AppState, Depends(get_state)]) -> AppState:
     return state
 
 
-def require_key(request: Request, state: Annotated[AppState, Depends(get_state)]) -> None:
-    """Bearer API key, when the settings set one (constant-time comparison)."""
-    key = state.settings.api_key
-    if key is None:
-        return
-    scheme, _, token = request.headers.get("authorization", "").partition(" ")
+def key_error(authorization: str, key: str) -> ApiError | None:
+    """Why a bearer ``Authorization`` header does not carry ``key`` (constant-time), or None."""
+    scheme, _, token = authorization.partition(" ")
+    challenge = {"WWW-Authenticate": "Bearer"}
     if scheme.lower() != "bearer" or not token:
-        raise ApiError(401, "missing_api_key", "this service needs 'Authorization: Bearer <key>'",
-                       headers={"WWW-Authenticate": "Bearer"})  # fmt: skip
-    if not hmac.compare_digest(token.encode(), key.get_secret_value().encode()):
-        raise ApiError(401, "wrong_api_key", "the API key is wrong", headers={"WWW-Authenticate": "Bearer"})
+        return ApiError(401, "missing_api_key", "this service needs 'Authorization: Bearer <key>'", challenge)
+    if not hmac.compare_digest(token.encode(), key.encode()):
+        return ApiError(401, "wrong_api_key", "the API key is wrong", challenge)
+    return None
+
+
+def require_key(request: Request, state: Annotated[AppState, Depends(get_state)]) -> None:
+    """Bearer API key, when the settings set one."""
+    key = state.settings.api_key
+    if key is not None and (
+        err := key_error(request.headers.get("authorization", ""), key.get_secret_value())
+    ):
+        raise err
 
 
 StateDep = Annotated[AppState, Depends(get_state)]

@@ -32,6 +32,7 @@ class Settings(BaseSettings):
     queue_size: int = Field(64, ge=1, le=10_000, description="requests queued per model before 503")
     deadline_ms: float = Field(2000.0, gt=0, description="a request not answered by then gets 504")
     max_body_mb: float = Field(32.0, gt=0, description="larger request bodies get 413")
+    max_uploads: int = Field(32, ge=1, le=10_000, description="request bodies received at once; more get 503")
     api_key: SecretStr | None = Field(None, description="bearer key for all but health, metrics")
     max_streams: int = Field(1024, ge=0, description="stream states kept (LRU)")
     stream_ttl_s: float = Field(30.0, gt=0, description="a stream silent this long is forgotten")

@@ -178,9 +178,11 @@ def test_api_key_and_body_limit(model_repo, scene_jpegs):
         assert r.status_code == 413
         assert json.loads(httpx.get(f"{s.url}/readyz").text)["ready"]
         # the framework's own 4xx carry a reason too, and every refusal is counted
-        r = httpx.get(f"{s.url}/no/such/route")
+        assert httpx.get(f"{s.url}/no/such/route").status_code == 401  # the key first, whatever the path
+        key = {"Authorization": "Bearer s3cret"}
+        r = httpx.get(f"{s.url}/no/such/route", headers=key)
         assert r.status_code == 404 and r.json()["reason"] == "not_found"
-        r = httpx.get(f"{s.url}/plan")
+        r = httpx.get(f"{s.url}/plan", headers=key)
         assert r.status_code == 405 and r.json()["reason"] == "method_not_allowed"
         failures = httpx.get(f"{s.url}/metrics").text
         counted = ('{endpoint="/plan",reason="too_large"} 2.0', '{endpoint="other",reason="not_found"} 1.0',
