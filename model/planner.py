@@ -268,6 +268,15 @@ class SceneEncoder(nn.Module):
         }
 
 
+def per_command(offsets: Tensor, command: Tensor, modes: int, waypoints: int) -> dict[str, Tensor]:
+    """A planning head's output [B, modes * waypoints * 2] (waypoint offsets) -> trajectories
+    [B, modes, waypoints, 2] (their cumulative sums) and the commanded one [B, waypoints, 2]."""
+    b = offsets.shape[0]
+    trajectories = offsets.reshape(b, modes, waypoints, 2).cumsum(2)
+    pick = command.long().view(b, 1, 1, 1).expand(-1, 1, waypoints, 2)
+    return {"trajectories": trajectories, "trajectory": trajectories.gather(1, pick).squeeze(1)}
+
+
 class PlanningHead(nn.Module):
     """The ego query over the agent and map tokens (planning transformer) -> E and ``p_vis`` ->
     one trajectory per command."""
@@ -287,11 +296,7 @@ class PlanningHead(nn.Module):
 
     def plan_from(self, p_vis: Tensor, command: Tensor) -> dict[str, Tensor]:
         """p_vis [B, C] -> trajectories [B, 3, 6, 2] and the commanded trajectory [B, 6, 2]."""
-        cfg = self.cfg
-        b = p_vis.shape[0]
-        trajectories = self.plan_head(p_vis).reshape(b, cfg.modes, cfg.waypoints, 2).cumsum(2)
-        pick = command.long().view(b, 1, 1, 1).expand(-1, 1, cfg.waypoints, 2)
-        return {"trajectories": trajectories, "trajectory": trajectories.gather(1, pick).squeeze(1)}
+        return per_command(self.plan_head(p_vis), command, self.cfg.modes, self.cfg.waypoints)
 
     def forward(self, enc: dict, command: Tensor, ego_status: Tensor | None = None) -> dict[str, Tensor]:
         """enc: ``SceneEncoder``'s outputs; command int64 [B]; ego_status [B, 3] (if the config

@@ -61,6 +61,17 @@ def init_from(model: torch.nn.Module, path: str) -> None:
     print(f"init from {path}: {len(shared)} tensors loaded, new: {', '.join(new) or 'none'}", file=sys.stderr)
 
 
+def start_run(args) -> tuple[bool, int, Path, Path]:
+    """(distributed, rank, run folder, its checkpoint path): joins the process group under
+    torchrun (gloo on CPU, nccl on GPU) and makes the run folder."""
+    distributed = int(os.environ.get("WORLD_SIZE", "1")) > 1
+    if distributed:
+        dist.init_process_group("nccl" if args.device.startswith("cuda") else "gloo")
+    out_dir = Path(args.out)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    return distributed, dist.get_rank() if distributed else 0, out_dir, out_dir / CHECKPOINT
+
+
 def epoch_sampler(data, seed: int, epoch: int, skip: int, distributed: bool):
     """The epoch's samples in a seeded order, less the first ``skip`` (already trained on)."""
     if distributed:  # resumes at the epoch's start: DDP runs restart whole epochs
@@ -108,13 +119,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--stop-at", type=int, default=None, help="stop (with a checkpoint) at this step")
     args = p.parse_args(argv)
 
-    distributed = int(os.environ.get("WORLD_SIZE", "1")) > 1
-    if distributed:
-        dist.init_process_group("nccl" if args.device.startswith("cuda") else "gloo")
-    rank = dist.get_rank() if distributed else 0
-    out_dir = Path(args.out)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    ckpt = out_dir / CHECKPOINT
+    distributed, rank, out_dir, ckpt = start_run(args)
     if ckpt.exists() and not args.resume:
         print(f"{ckpt} exists: pass --resume to continue it, or choose another --out", file=sys.stderr)
         return 2

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 import time
 from pathlib import Path
@@ -28,10 +27,8 @@ from model.mllm.criterion import MLLMCriterion
 from model.mllm.data import QADataset, make_collate, qa_pairs
 from model.mllm.lm import resolve
 from model.mllm.tokenizer import load_tokenizer, train_tokenizer
-from model.train import build_optimizer, epoch_sampler, open_log, stop_requested
+from model.train import CHECKPOINT, build_optimizer, epoch_sampler, open_log, start_run, stop_requested
 from model.world.reader import WorldReader
-
-CHECKPOINT = "checkpoint.pt"
 
 
 def parse(argv: list[str] | None) -> argparse.Namespace:
@@ -95,13 +92,7 @@ def setup(args, out_dir: Path, reader: WorldReader):
 
 def main(argv: list[str] | None = None) -> int:
     args = parse(argv)
-    distributed = int(os.environ.get("WORLD_SIZE", "1")) > 1
-    if distributed:
-        dist.init_process_group("nccl" if args.device.startswith("cuda") else "gloo")
-    rank = dist.get_rank() if distributed else 0
-    out_dir = Path(args.out)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    ckpt = out_dir / CHECKPOINT
+    distributed, rank, out_dir, ckpt = start_run(args)
     if ckpt.exists() and not args.resume:
         print(f"{ckpt} exists: pass --resume to continue it, or choose another --out", file=sys.stderr)
         return 2

@@ -20,7 +20,7 @@ from model.config import PlannerConfig
 from model.mllm.config import MLLMConfig
 from model.mllm.lm import build_lm, lm_width
 from model.mllm.qformer import SceneAdapter
-from model.planner import Planner
+from model.planner import Planner, per_command
 
 BEAM_KEYS = {"bev": "bev_tokens", "agent": "agent_tokens", "map": "map_tokens", "ego": "ego_tokens"}
 
@@ -63,11 +63,7 @@ class MLLM(nn.Module):
 
     def plan(self, ego_features: Tensor, command: Tensor) -> dict[str, Tensor]:
         """ego_features [B, H] -> trajectories [B, 3, 6, 2] and the commanded trajectory [B, 6, 2]."""
-        cfg = self.cfg
-        b = ego_features.shape[0]
-        trajectories = self.plan_head(ego_features).reshape(b, cfg.modes, cfg.waypoints, 2).cumsum(2)
-        pick = command.long().view(b, 1, 1, 1).expand(-1, 1, cfg.waypoints, 2)
-        return {"trajectories": trajectories, "trajectory": trajectories.gather(1, pick).squeeze(1)}
+        return per_command(self.plan_head(ego_features), command, self.cfg.modes, self.cfg.waypoints)
 
     def plan_only(
         self, beam: dict[str, Tensor], command: Tensor, keep: Tensor | None = None
