@@ -101,10 +101,10 @@ async def plan(
     state.metrics.queue.labels(model_name, "vision").observe(info.queue_s)
     state.metrics.inference.labels(model_name, "vision").observe(info.inference_s)
     state.metrics.planned(model_name, "vision")
-    state.stats[model_name].ok(time.perf_counter() - t0, info.queue_s, info.inference_s)
 
     times, traj = model.waypoint_times, out["trajectory"]
     total_s = time.perf_counter() - t0
+    state.stats[model_name].ok(total_s, info.queue_s, info.inference_s)
     timing = Timing(decode_ms=decode_s * 1e3, queue_ms=info.queue_s * 1e3,
                     inference_ms=info.inference_s * 1e3, total_ms=total_s * 1e3)  # fmt: skip
     response = PlanResponse(
