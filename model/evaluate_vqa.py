@@ -28,6 +28,7 @@ from model.mllm.cache import BeamCache, ensure_cache
 from model.mllm.checkpoint import load_mllm
 from model.mllm.generate import greedy_batch
 from model.mllm.metrics import vqa_scores
+from model.mllm.pointer import question_tags
 from model.mllm.report import vqa_markdown
 from model.mllm.tokenizer import prompt_text
 from model.world.reader import WorldReader
@@ -65,8 +66,9 @@ def answer_all(mllm, tokenizer, cache: BeamCache, pairs: list[tuple[int, dict]],
             frames = [cache[pairs[k][0]] for k in chunk]
             beam = {n: torch.stack([f[n] for f in frames]) for n in frames[0]}
             keep = torch.zeros(len(chunk)) if blind else None
+            tags = question_tags([pairs[k][1]["question"] for k in chunk])
             ids = greedy_batch(mllm, beam, torch.tensor([prompts[k] for k in chunk]), tokenizer.eos_token_id,
-                               max_new_tokens, keep)  # fmt: skip
+                               max_new_tokens, keep, tags)  # fmt: skip
             for k, row in zip(chunk, ids, strict=True):
                 out[k] = tokenizer.decode(row).strip()
             bar.update(len(chunk))

@@ -14,12 +14,14 @@ import argparse
 import json
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import torch
 import torch.distributed as dist
 from torch.utils.data import DataLoader
 
+from model.config import PlannerConfig
 from model.mllm.cache import BeamCache, ensure_cache
 from model.mllm.checkpoint import build_mllm, load_mllm, save_mllm
 from model.mllm.config import LMConfig, MLLMConfig
@@ -39,6 +41,10 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument(
         "--lm", metavar="PATH", help="a local pretrained causal LM (folder or .gguf), trained with LoRA"
     )
+    p.add_argument(
+        "--init-mllm", metavar="CKPT", help="warm start from this MLLM (adding a fresh tag pointer)"
+    )
+    p.add_argument("--no-tag-pointer", action="store_true", help="the LM reads object tags as text alone")
     p.add_argument("--lm-hidden", type=int, default=LMConfig.hidden)
     p.add_argument("--lm-layers", type=int, default=LMConfig.layers)
     p.add_argument("--lm-heads", type=int, default=LMConfig.heads)
@@ -59,12 +65,14 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
 
 
 def setup(args, out_dir: Path, reader: WorldReader):
-    """(model, tokenizer, checkpoint state or None): the run's own MLLM when resuming, else a
-    fresh one over the planner's encoder."""
+    """(model, tokenizer, checkpoint state or None): the run's own MLLM when resuming, a warm
+    start from ``--init-mllm``, else a fresh one over the planner's encoder."""
     ckpt = out_dir / CHECKPOINT
     if args.resume and ckpt.exists():
         model, tokenizer, state = load_mllm(ckpt)
         return model, tokenizer, state
+    if args.init_mllm:
+        return *warm_start(args.init_mllm, not args.no_tag_pointer), None
     from model.checkpoint import config_from
 
     planner_state = torch.load(args.init_from, map_location="cpu", weights_only=False)
@@ -83,11 +91,24 @@ def setup(args, out_dir: Path, reader: WorldReader):
         bev_tokens=planner_cfg.bev_size[0] * planner_cfg.bev_size[1],
         agent_tokens=planner_cfg.agent_queries,
         map_tokens=planner_cfg.map_queries,
+        tag_pointer=not args.no_tag_pointer,
         lm=lm,
     )
     model = build_mllm(cfg, planner_cfg, tokenizer)
     model.planner.load_state_dict(planner_state["model"])
     return model, tokenizer, None
+
+
+def warm_start(path: str, tag_pointer: bool):
+    """(model, tokenizer): the MLLM at ``path``, its weights, tokenizer and scene encoder, with a
+    freshly initialised tag pointer added if asked for."""
+    _, tokenizer, state = load_mllm(path)
+    cfg = replace(MLLMConfig.from_dict(state["config"]), tag_pointer=tag_pointer)
+    model = build_mllm(cfg, PlannerConfig.from_dict(state["planner_config"]), tokenizer)
+    missing, unexpected = model.load_state_dict(state["model"], strict=False)
+    if unexpected or any(not k.startswith("pointer.") for k in missing):
+        raise ValueError(f"{path}: weights do not fit (missing {missing[:3]}, unexpected {unexpected[:3]})")
+    return model, tokenizer
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -101,7 +122,8 @@ def main(argv: list[str] | None = None) -> int:
     except FileNotFoundError as err:
         print(f"--lm: {err}", file=sys.stderr)
         return 2
-    for path, what in ((args.init_from, "--init-from: no checkpoint"), (lm_path, "--lm: no language model")):
+    for path, what in ((args.init_from, "--init-from: no checkpoint"), (lm_path, "--lm: no language model"),
+                       (args.init_mllm, "--init-mllm: no checkpoint")):  # fmt: skip
         if path and not Path(path).exists():
             print(f"{what} at {path}", file=sys.stderr)
             return 2
@@ -156,7 +178,8 @@ def main(argv: list[str] | None = None) -> int:
             gen.manual_seed((args.seed * 1009 + rank) * 1_000_003 + step)
             b = batch["input_ids"].shape[0]
             keep = (torch.rand(b, generator=gen) >= model.cfg.scene_drop).float().to(args.device)
-            out = ddp(batch["beam"], batch["input_ids"], batch["attention_mask"], batch["command"], keep)
+            out = ddp(batch["beam"], batch["input_ids"], batch["attention_mask"], batch["command"], keep,
+                      batch["tag"])  # fmt: skip
             losses = crit(out, batch)
             loss = crit.total(losses)
             opt.zero_grad(set_to_none=True)

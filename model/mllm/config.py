@@ -52,13 +52,19 @@ class MLLMConfig:
     modes: int = 3
     waypoints: int = 6
     scene_drop: float = 0.1  # training: chance the scene tokens are zeroed, so "blind" is a trained prior
+    tag_pointer: bool = True  # one more scene token, read where the question's tag points (pointer.py)
     lm: LMConfig = field(default_factory=LMConfig)
     weights: MLLMLossWeights = field(default_factory=MLLMLossWeights)
 
     @property
     def scene_len(self) -> int:
-        """Positions before the text: BOS, the scene tokens, the plan token."""
-        return 2 + self.bev_queries + self.ego_queries + self.agent_queries + self.map_queries
+        """Positions before the text: BOS, the scene tokens, PLAN, and the tag pointer's token."""
+        return 2 + self.scene_tokens + int(self.tag_pointer)
+
+    @property
+    def scene_tokens(self) -> int:
+        """The Q-formers' outputs: the queries of all four kinds."""
+        return self.bev_queries + self.ego_queries + self.agent_queries + self.map_queries
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -66,6 +72,7 @@ class MLLMConfig:
     @classmethod
     def from_dict(cls, d: dict) -> MLLMConfig:
         d = dict(d)
+        d.setdefault("tag_pointer", False)  # checkpoints from before the pointer have none
         d["lm"] = LMConfig(**d.get("lm", {}))
         d["weights"] = MLLMLossWeights(**d.get("weights", {}))
         return cls(**d)

@@ -13,6 +13,7 @@ import torch
 from torch.utils.data import Dataset
 
 from model.mllm.cache import BeamCache
+from model.mllm.pointer import question_tag
 from model.mllm.tokenizer import answer_text, prompt_text
 from model.world.reader import WorldReader
 
@@ -40,6 +41,8 @@ class QADataset(Dataset):
         enc = [encode_pair(tokenizer, qa["question"], qa["answer"], max_text) for _, qa in self.pairs]
         self.ids = [np.asarray(e[0], np.int64) for e in enc]
         self.masks = [np.asarray(e[1], np.int64) for e in enc]
+        tags = [question_tag(qa["question"]) for _, qa in self.pairs]
+        self.tags = np.asarray(tags, np.float32).reshape(-1, 4)  # [pairs, 4]
 
     def __len__(self) -> int:
         return len(self.pairs)
@@ -51,6 +54,7 @@ class QADataset(Dataset):
             "beam": self.cache[i],
             "input_ids": torch.from_numpy(self.ids[k]),
             "answer_mask": torch.from_numpy(self.masks[k]),
+            "tag": torch.from_numpy(self.tags[k]),
             "command": torch.tensor(int(lab["command"])),
             "ego_future": torch.from_numpy(np.asarray(lab["ego_future"], np.float32)),
             "ego_future_mask": torch.from_numpy(np.asarray(lab["ego_future_mask"], bool)),
@@ -71,7 +75,7 @@ def make_collate(pad_id: int):
             ids[j, :n], attn[j, :n], ans[j, :n] = s["input_ids"], 1, s["answer_mask"]
         out = {"input_ids": ids, "attention_mask": attn, "answer_mask": ans}
         out["beam"] = {k: torch.stack([s["beam"][k] for s in samples]) for k in samples[0]["beam"]}
-        for k in ("command", "ego_future", "ego_future_mask", "index"):
+        for k in ("command", "ego_future", "ego_future_mask", "tag", "index"):
             out[k] = torch.stack([s[k] for s in samples])
         return out
 

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from model.mllm.pointer import question_tags
 from model.mllm.tokenizer import prompt_text
 
 
@@ -57,7 +58,7 @@ def generate(
     gen = torch.Generator().manual_seed(s.seed) if s.seed is not None else None
     prompt = torch.tensor([tokenizer.encode(prompt_text(question), add_special_tokens=False)])
     emb = mllm.lm.get_input_embeddings()
-    seq = torch.cat([mllm.scene_embeds(beam, keep), emb(prompt)], 1)  # [1, P + T, H]
+    seq = torch.cat([mllm.prefix(beam, question_tags([question]), keep), emb(prompt)], 1)  # [1, P + T, H]
     out = mllm.lm(inputs_embeds=seq, use_cache=use_cache)
     cache = out.cache if use_cache else None
     tokens: list[int] = []
@@ -103,12 +104,14 @@ def greedy_batch(
     eos_id: int,
     max_new_tokens: int,
     keep: Tensor | None = None,
+    tags: Tensor | None = None,
 ) -> list[list[int]]:
     """Greedy answers for B scenes at once; ``prompts`` [B, T] are token ids of one length (the
-    caller groups questions by length), so no padding and exactly ``generate``'s greedy tokens."""
+    caller groups questions by length), so no padding and exactly ``generate``'s greedy tokens;
+    ``tags`` [B, 4] the questions' object tags (``pointer.question_tags``)."""
     mllm.eval()
     emb = mllm.lm.get_input_embeddings()
-    out = mllm.lm(inputs_embeds=torch.cat([mllm.scene_embeds(beam, keep), emb(prompts)], 1), use_cache=True)
+    out = mllm.lm(inputs_embeds=torch.cat([mllm.prefix(beam, tags, keep), emb(prompts)], 1), use_cache=True)
     b = prompts.shape[0]
     tokens = torch.zeros((b, 0), dtype=torch.long)
     done = torch.zeros(b, dtype=torch.bool)

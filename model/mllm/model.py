@@ -1,14 +1,16 @@
 """The MLLM, top to bottom (DESIGN §4):
 
     BEAM tokens (bev, agent, map, ego) --Q-formers--> scene tokens [B, 33, H]
-    [BOS; scene tokens; PLAN; prompt + answer tokens] --causal LM (inputs_embeds)--> hidden states
+    the question's object tag + BEV and agent tokens --tag pointer--> one token [B, 1, H]
+    [BOS; scene tokens; PLAN; pointer; prompt + answer tokens] --causal LM (inputs_embeds)--> hidden states
     final hidden states --LM head--> next-token logits (VQA)
     penultimate hidden state at PLAN --3 Linear + ReLU--> 3 commands x 6 waypoints (LLM ego planning)
 
 The scene encoder (a stage-1 ``Planner``) rides along, frozen in this stage, so a checkpoint
 answers from camera frames alone; training reads its tokens from a cache (``model.mllm.cache``).
 The PLAN token comes after every scene token, so under causal attention it sees the whole scene;
-its penultimate hidden state is the MLLM's ego feature that stage 2 distils into ``p_vis``.
+its penultimate hidden state is the MLLM's ego feature that stage 2 distils into ``p_vis``. The
+tag pointer's token comes after PLAN, so the plan never depends on the question.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ from torch import Tensor, nn
 from model.config import PlannerConfig
 from model.mllm.config import MLLMConfig
 from model.mllm.lm import build_lm, lm_width
+from model.mllm.pointer import TagPointer
 from model.mllm.qformer import SceneAdapter
 from model.planner import Planner, per_command
 
@@ -41,6 +44,10 @@ class MLLM(nn.Module):
         self.adapter = SceneAdapter(cfg, h)
         self.plan_token = nn.Parameter(torch.randn(h) * 0.02)
         self.plan_head = surrogate_head(h, cfg.modes * cfg.waypoints * 2)
+        self.pointer = None
+        if cfg.tag_pointer:
+            n = cfg.bev_tokens + cfg.agent_tokens
+            self.pointer = TagPointer(n, cfg.token_dim, h, cfg.qformer_layers, cfg.qformer_heads)
 
     @torch.no_grad()
     def beam(self, images: Tensor, ego2img: Tensor, command: Tensor, prev_bev=None, has_prev=None) -> dict:
@@ -60,6 +67,21 @@ class MLLM(nn.Module):
         bos = emb(torch.full((b, 1), self.bos_id, dtype=torch.long, device=scene.device))
         plan = self.plan_token.view(1, 1, -1).expand(b, -1, -1).to(scene.dtype)
         return torch.cat([bos, scene, plan], 1)
+
+    def prefix(self, beam: dict[str, Tensor], tag: Tensor | None = None, keep: Tensor | None = None
+               ) -> Tensor:  # fmt: skip
+        """Everything before the text [B, scene_len, H]: ``scene_embeds`` and, with a tag pointer,
+        its token for ``tag`` [B, 4] (``pointer.question_tags``; None: no question has a tag)."""
+        pre = self.scene_embeds(beam, keep)
+        if self.pointer is None:
+            return pre
+        b = pre.shape[0]
+        if tag is None:
+            tag = pre.new_zeros(b, 4)
+        tok = self.pointer(tag.to(pre.dtype), torch.cat([beam["bev"], beam["agent"]], 1))  # [B, 1, H]
+        if keep is not None:  # blind: the pointer reads the scene too
+            tok = tok * keep.view(-1, 1, 1).to(tok.dtype)
+        return torch.cat([pre, tok], 1)
 
     def plan(self, ego_features: Tensor, command: Tensor) -> dict[str, Tensor]:
         """ego_features [B, H] -> trajectories [B, 3, 6, 2] and the commanded trajectory [B, 6, 2]."""
@@ -82,21 +104,22 @@ class MLLM(nn.Module):
         attention_mask: Tensor,
         command: Tensor,
         keep: Tensor | None = None,
+        tag: Tensor | None = None,
     ) -> dict[str, Tensor]:
         """beam: the BEAM tokens (``beam``'s keys); input_ids / attention_mask [B, T] the text
-        after PLAN (prompt then answer, right-padded); command int64 [B]; keep [B] (see
-        ``scene_embeds``).
+        after the prefix (prompt then answer, right-padded); command int64 [B]; keep [B] (see
+        ``scene_embeds``); tag [B, 4] the question's object tag (``prefix``).
 
         Returns text_logits [B, T, V] (position t predicts input_ids[:, t]), ego_features [B, H]
         (the penultimate hidden state at PLAN), trajectories [B, 3, 6, 2], trajectory [B, 6, 2].
         """
-        prefix = self.scene_embeds(beam, keep)  # [B, P, H]
-        p = prefix.shape[1]
+        prefix = self.prefix(beam, tag, keep)  # [B, P, H]
+        p, at_plan = prefix.shape[1], 1 + self.cfg.scene_tokens
         text = self.lm.get_input_embeddings()(input_ids)  # [B, T, H]
         mask = torch.cat([attention_mask.new_ones(attention_mask.shape[0], p), attention_mask], 1)
         out = self.lm(
             inputs_embeds=torch.cat([prefix, text], 1), attention_mask=mask, output_hidden_states=True
         )
-        ego_features = out.hidden_states[-2][:, p - 1]  # [B, H] at PLAN
+        ego_features = out.hidden_states[-2][:, at_plan]  # [B, H] at PLAN
         text_logits = out.logits[:, p - 1 : -1]  # [B, T, V]: shifted so position t predicts token t
         return {"text_logits": text_logits, "ego_features": ego_features} | self.plan(ego_features, command)

@@ -9,6 +9,7 @@ from model.mllm.criterion import MLLMCriterion
 from model.mllm.data import encode_pair, make_collate
 from model.mllm.generate import Sampling, generate, greedy_batch
 from model.mllm.model import MLLM
+from model.mllm.pointer import question_tag
 from model.mllm.qformer import KINDS
 from model.mllm.tokenizer import train_tokenizer
 
@@ -40,6 +41,7 @@ def sample(tok, scene: dict, q: str, a: str, i: int = 0) -> dict:
         "command": torch.tensor(2),
         "ego_future": torch.zeros(6, 2),
         "ego_future_mask": torch.ones(6, dtype=torch.bool),
+        "tag": torch.tensor(question_tag(q)),
         "index": torch.tensor(i),
     }
 
@@ -54,8 +56,9 @@ def test_scene_tokens_have_fixed_length_and_each_kind_matters(tok):
     cfg = m.cfg
     x = beam(2)
     pre = m.scene_embeds(x)
-    assert pre.shape == (2, cfg.scene_len, 64)
-    assert cfg.scene_len == 2 + cfg.bev_queries + cfg.agent_queries + cfg.map_queries + cfg.ego_queries
+    assert pre.shape == (2, 2 + cfg.scene_tokens, 64)
+    assert cfg.scene_tokens == cfg.bev_queries + cfg.agent_queries + cfg.map_queries + cfg.ego_queries
+    assert m.prefix(x).shape == (2, cfg.scene_len, 64) and cfg.scene_len == 3 + cfg.scene_tokens
     for k in KINDS:
         y = dict(x)
         y[k] = x[k] + 1.0
