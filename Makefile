@@ -7,7 +7,7 @@ comma  := ,
 STAMP  := $(VENV)/.installed-$(subst $(comma),-,$(EXTRAS))
 
 .PHONY: install test lint serve data preview bench-world train-tiny train-base train-ad_mlp \
-        ship-ad_mlp results latency bench-service loadtest clean train-mllm ship-mllm bench-mllm smollm2  # ship-% is a pattern rule: make skips those for .PHONY names
+        ship-ad_mlp results latency bench-service loadtest fuzz clean train-mllm ship-mllm bench-mllm smollm2  # ship-% is a pattern rule: make skips those for .PHONY names
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -116,6 +116,9 @@ bench-service: $(STAMP)
 # issue 5: Tiny vs Base under load (Locust closed-loop sweep + open-loop constant rate)
 loadtest: $(STAMP)
 	$(PY) -m loadtest compare --models tiny,base --users 1,2,4,8 --duration 30s --out runs/loadtest
+
+fuzz: $(STAMP)
+	$(PY) -m loadtest fuzz --examples 1500 --seed 0
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache

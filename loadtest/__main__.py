@@ -23,7 +23,7 @@ from functools import partial
 import httpx
 from tqdm import tqdm
 
-from loadtest import cli, report
+from loadtest import cli, fuzz, report
 from loadtest.closedloop import run_locust
 from loadtest.frames import Bodies, camera_frames, load_keyframes, model_frames
 from loadtest.observe import CpuMeter, breakdown, machine, scrape, wait_idle
@@ -255,6 +255,8 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     args = cli.parse(argv)  # bad flags: argparse prints why and exits 2
     try:
+        if args.cmd == "fuzz":
+            return fuzz.main(args)
         return compare(args, argv)
     except Refused as err:
         print(f"python -m loadtest: error: {err}", file=sys.stderr)

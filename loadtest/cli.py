@@ -8,6 +8,8 @@ import re
 from pathlib import Path
 from urllib.parse import urlsplit
 
+from loadtest import fuzz
+
 SMOKE = {"users": [1, 2], "duration": 2.0, "open_duration": 2.0, "warmup": 2}
 DEFAULTS = {"users": [1, 2, 4, 8], "duration": 30.0, "warmup": 5}
 MAX_DURATION_S = 3600.0
@@ -117,12 +119,15 @@ def parser() -> argparse.ArgumentParser:
     c.add_argument("--scene", type=int, default=0, help="world scene whose keyframes are sent")
     c.add_argument("--out", type=Path, required=True, help="report folder")
     c.add_argument("--smoke", action="store_true", help="a few seconds in all, for tests")
+    fuzz.add_parser(sub)
     return p
 
 
 def parse(argv: list[str] | None) -> argparse.Namespace:
     p = parser()
     args = p.parse_args(argv)
+    if args.cmd != "compare":
+        return args
     for key, value in (SMOKE if args.smoke else DEFAULTS).items():
         if getattr(args, key, None) is None:
             setattr(args, key, value)

@@ -9,16 +9,15 @@ from __future__ import annotations
 
 import sys
 
-import uvicorn
-
 from service.app import create_app
+from service.server import serve
 from service.settings import Settings
 
 
 def main(argv: list[str] | None = None) -> int:
     settings = Settings(_cli_parse_args=sys.argv[1:] if argv is None else argv, _cli_prog_name="dima-serve")
-    uvicorn.run(create_app(settings), host=settings.host, port=settings.port, workers=1, log_level="info",
-                access_log=False)  # fmt: skip
+    app = create_app(settings)
+    serve(app, app.state.dima, settings.host, settings.port, settings.drain_grace_s)
     return 0
 
 

@@ -18,6 +18,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.routing import compile_path
 
 from service.deps import key_error
+from service.openapi import name_models
 from service.routers import health, models, plan, v2
 from service.settings import Settings
 from service.state import ApiError, AppState
@@ -88,13 +89,14 @@ class RequestMetrics:
             metrics.request.labels(*labels).observe(time.perf_counter() - t0)
 
 
-class BodyLimit:
+class Intake:
     """Pure ASGI middleware, before any body is read: a request without the API key (where one
-    is set) gets 401, and one beyond ``max_uploads`` bodies being received at once gets 503 with
-    Retry-After, so neither an unauthenticated nor a flood of uploads holds memory. Then a body
-    over ``limit`` bytes gets 413, whether or not the client declared its length. The body is read
-    up front (at most ``limit`` bytes held) and replayed to the app, so nothing downstream handles
-    an oversized stream."""
+    is set) gets 401; while draining (SIGTERM, ``service.server``) new work gets 503; one beyond
+    ``max_uploads`` bodies being received at once gets 503 with Retry-After, so neither an
+    unauthenticated nor a flood of uploads holds memory. Then a body over ``limit`` bytes gets
+    413, whether or not the client declared its length. The body is read up front (at most
+    ``limit`` bytes held) and replayed to the app, so nothing downstream handles an oversized
+    stream. Work requests are counted (``state.active``) until answered, for the drain."""
 
     def __init__(self, app, limit: int, state: AppState, endpoints: Endpoints):
         self.app, self.limit, self.state, self.endpoints = app, limit, state, endpoints
@@ -111,6 +113,16 @@ class BodyLimit:
                 return await self._answer(scope, send, err)
         if scope["method"] not in ("POST", "PUT", "PATCH"):
             return await self.app(scope, receive, send)
+        if self.state.draining:
+            return await self._answer(scope, send, ApiError(503, "draining", "the service is shutting down",
+                                                            {"Retry-After": "1"}))  # fmt: skip
+        self.state.active += 1
+        try:  # counted until answered: the drain waits for it
+            await self._take(scope, receive, send, headers)
+        finally:
+            self.state.active -= 1
+
+    async def _take(self, scope, receive, send, headers: dict) -> None:
         if self.uploading >= self.state.settings.max_uploads:
             busy = ApiError(
                 503, "busy", f"{self.uploading} uploads in progress; retry shortly", {"Retry-After": "1"}
@@ -203,6 +215,15 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     for router in (health.router, models.router, plan.router, v2.router):
         app.include_router(router)
-    app.add_middleware(BodyLimit, limit=int(settings.max_body_mb * 2**20), state=state, endpoints=endpoints)
+    app.openapi_schema = None
+    build_schema = app.openapi
+
+    def openapi() -> dict:
+        if app.openapi_schema is None:
+            app.openapi_schema = name_models(build_schema(), settings.models)
+        return app.openapi_schema
+
+    app.openapi = openapi
+    app.add_middleware(Intake, limit=int(settings.max_body_mb * 2**20), state=state, endpoints=endpoints)
     app.add_middleware(RequestMetrics, state=state, endpoints=endpoints)
     return app

@@ -1,66 +1,82 @@
 """Micro-batching: concurrent requests for one model share one ONNX Runtime call.
 
-The first request of a batch waits at most ``max_delay_s`` for company, up to ``max_batch``.
-With 0, the default, it takes only what is queued: an idle service adds no wait, and under load
-the requests that arrived while the previous batch ran make the next batch. The batch runs in
-the inference executor (never on the event loop) while the next one gathers.
+A job is a feed of graph inputs with N rows (one row a frame): a /plan frame is one row, a KServe
+V2 request as many as its batch. A batch takes up to ``max_batch`` rows, one row per waiting job
+in turn (round robin), so a one-frame /plan never waits behind the whole of a 64-frame V2 request,
+and a large job is served in slices across batches. The first job of a batch waits at most
+``max_delay_s`` for company; with 0, the default, a batch takes what is queued: an idle service
+adds no wait, and under load the jobs that arrived while the previous batch ran make the next.
+The batch runs in the inference executor (never on the event loop) while the next one gathers.
 
-The queue is bounded: a full queue refuses at once (``QueueFull`` -> 503 with Retry-After)
-instead of letting latency grow without bound, and a request whose deadline passed while it
-queued is answered (``DeadlineExceeded`` -> 504) without being run.
+Jobs come in through admission (``service.admission``), which bounds the frames in the system;
+a job whose deadline passes while it waits is answered (``DeadlineExceeded`` -> 504) unrun.
 """
 
 from __future__ import annotations
 
 import asyncio
 import time
-from collections.abc import Callable, Sequence
+from collections import deque
+from collections.abc import Callable
 from concurrent.futures import Executor
 from dataclasses import dataclass, field
-from typing import Any
 
+import numpy as np
 
-class QueueFull(Exception):
-    """The model's queue is full; retry after a moment."""
+Feed = dict[str, np.ndarray]  # graph input name -> [rows, ...]
 
 
 class DeadlineExceeded(Exception):
     """The request's deadline passed before its result was ready."""
 
 
-@dataclass(eq=False)  # compared by identity: items may hold arrays
-class _Job:
-    item: Any
-    deadline: float  # time.monotonic()
-    enqueued: float
-    future: asyncio.Future = field(repr=False)
-
-
 @dataclass(frozen=True)
 class BatchInfo:
-    """What a request learns about how it was served (for the timing breakdown and metrics)."""
+    """What a request learns about how it was served (for the timing breakdown and metrics):
+    queue_s until its first row ran, inference_s over its batches, batch_size of its last."""
 
     queue_s: float
     inference_s: float
     batch_size: int
 
 
+@dataclass(eq=False)  # compared by identity: jobs hold arrays
+class _Job:
+    feed: Feed
+    rows: int
+    deadline: float  # time.monotonic()
+    enqueued: float
+    future: asyncio.Future = field(repr=False)
+    taken: int = 0  # rows handed to batches so far
+    parts: list[Feed] = field(default_factory=list)  # outputs of the rows run so far, in order
+    started: float | None = None
+    inference_s: float = 0.0
+
+
+def rows_of(feed: Feed) -> int:
+    return len(next(iter(feed.values())))
+
+
+def concat(feeds: list[Feed]) -> Feed:
+    return feeds[0] if len(feeds) == 1 else {k: np.concatenate([f[k] for f in feeds]) for k in feeds[0]}
+
+
 class MicroBatcher:
     def __init__(
         self,
-        run: Callable[[Sequence[Any]], Sequence[Any]],
+        run: Callable[[Feed], Feed],
         executor: Executor,
         max_batch: int = 8,
-        max_delay_s: float = 0.002,
-        queue_size: int = 64,
+        max_delay_s: float = 0.0,
         on_batch: Callable[[int, float], None] | None = None,
     ):
-        """``run(items) -> results`` (same length and order) is called in ``executor``;
-        ``on_batch(size, seconds)`` is told about every batch run (metrics)."""
+        """``run(feed) -> outputs`` (every output, rows in the feed's order) is called in
+        ``executor``; ``on_batch(rows, seconds)`` is told about every batch run."""
         self.run, self.executor = run, executor
         self.max_batch, self.max_delay_s = max_batch, max_delay_s
         self.on_batch = on_batch
-        self._queue: asyncio.Queue[_Job] = asyncio.Queue(maxsize=queue_size)
+        self._jobs: deque[_Job] = deque()  # waiting, in round-robin order
+        self._arrived = asyncio.Event()
         self._task: asyncio.Task | None = None
 
     def start(self) -> None:
@@ -73,59 +89,89 @@ class MicroBatcher:
 
     @property
     def depth(self) -> int:
-        return self._queue.qsize()
+        """Rows waiting for a batch."""
+        return sum(j.rows - j.taken for j in self._jobs)
 
-    async def submit(self, item: Any, timeout_s: float) -> tuple[Any, BatchInfo]:
-        """Queue ``item``; its result and how it was served. Raises QueueFull, DeadlineExceeded."""
+    async def submit(self, feed: Feed, timeout_s: float) -> tuple[Feed, BatchInfo]:
+        """Queue a feed; its outputs (rows in order) and how it was served. Raises DeadlineExceeded."""
         now = time.monotonic()
-        job = _Job(item, now + timeout_s, now, asyncio.get_running_loop().create_future())
-        try:
-            self._queue.put_nowait(job)
-        except asyncio.QueueFull:
-            raise QueueFull from None
+        job = _Job(feed, rows_of(feed), now + timeout_s, now, asyncio.get_running_loop().create_future())
+        self._jobs.append(job)
+        self._arrived.set()
         try:
             return await asyncio.wait_for(asyncio.shield(job.future), timeout_s)
         except TimeoutError:
-            job.future.cancel()  # the batch loop skips it, and no result is left unretrieved
+            job.future.cancel()  # the loop drops it, and no result is left unretrieved
             raise DeadlineExceeded from None
+
+    def _take(self) -> list[tuple[_Job, int, int]]:
+        """Up to ``max_batch`` rows, one per waiting job in turn: (job, first row, end row)."""
+        now = time.monotonic()
+        for j in list(self._jobs):
+            if j.future.done() or j.deadline <= now:  # its client gave up, or it is too late
+                self._jobs.remove(j)
+                if not j.future.done():
+                    j.future.set_exception(DeadlineExceeded())
+        counts: dict[_Job, int] = {}
+        budget = self.max_batch
+        while budget and any(j.rows - j.taken - counts.get(j, 0) for j in self._jobs):
+            for j in self._jobs:
+                if budget and j.rows - j.taken - counts.get(j, 0) > 0:
+                    counts[j] = counts.get(j, 0) + 1
+                    budget -= 1
+        pieces = []
+        for j, k in counts.items():
+            pieces.append((j, j.taken, j.taken + k))
+            j.taken += k
+            if j.started is None:
+                j.started = now
+        finished = [j for j in self._jobs if j.taken == j.rows]
+        for j in finished:
+            self._jobs.remove(j)
+        if self._jobs and pieces:  # the next batch starts after the last job served
+            self._jobs.rotate(-1)
+        return pieces
+
+    async def _gather(self) -> None:
+        """Wait for a job; then, with ``max_delay_s``, for company up to a full batch."""
+        while not self._jobs:
+            self._arrived.clear()
+            await self._arrived.wait()
+        until = time.monotonic() + self.max_delay_s
+        while self.depth < self.max_batch and (wait := until - time.monotonic()) > 0:
+            self._arrived.clear()
+            try:
+                await asyncio.wait_for(self._arrived.wait(), wait)
+            except TimeoutError:
+                break
 
     async def _loop(self) -> None:
         loop = asyncio.get_running_loop()
         while True:
-            jobs = [await self._queue.get()]
-            gather_until = time.monotonic() + self.max_delay_s
-            while len(jobs) < self.max_batch:
-                if not self._queue.empty():
-                    jobs.append(self._queue.get_nowait())
-                    continue
-                wait = gather_until - time.monotonic()
-                if wait <= 0:
-                    break
-                try:
-                    jobs.append(await asyncio.wait_for(self._queue.get(), wait))
-                except TimeoutError:
-                    break
-            start = time.monotonic()
-            live = []
-            for j in jobs:
-                if j.future.done():  # its client gave up already
-                    continue
-                if j.deadline <= start:
-                    j.future.set_exception(DeadlineExceeded())
-                else:
-                    live.append(j)
-            if not live:
+            await self._gather()
+            pieces = self._take()
+            if not pieces:
                 continue
+            feed = concat([{k: v[a:b] for k, v in j.feed.items()} for j, a, b in pieces])
+            start = time.monotonic()
             try:
-                results = await loop.run_in_executor(self.executor, self.run, [j.item for j in live])
-            except Exception as err:  # the batch failed: every request in it learns why
-                for j in live:
+                out = await loop.run_in_executor(self.executor, self.run, feed)
+            except Exception as err:  # the batch failed: every job in it learns why
+                for j, _, _ in pieces:
+                    if j in self._jobs:
+                        self._jobs.remove(j)
                     if not j.future.done():
                         j.future.set_exception(err)
                 continue
             took = time.monotonic() - start
+            rows = sum(b - a for _, a, b in pieces)
             if self.on_batch is not None:
-                self.on_batch(len(live), took)
-            for j, result in zip(live, results, strict=True):
-                if not j.future.done():
-                    j.future.set_result((result, BatchInfo(start - j.enqueued, took, len(live))))
+                self.on_batch(rows, took)
+            offset = 0
+            for j, a, b in pieces:
+                j.parts.append({k: v[offset : offset + b - a] for k, v in out.items()})
+                j.inference_s += took
+                offset += b - a
+                if b == j.rows and not j.future.done():
+                    info = BatchInfo(j.started - j.enqueued, j.inference_s, rows)
+                    j.future.set_result((concat(j.parts), info))

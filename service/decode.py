@@ -30,29 +30,67 @@ def sniff(data: bytes) -> str:
     raise FrameError("not a JPEG or PNG image")
 
 
-def decode_frame(data: bytes, size: tuple[int, int]) -> tuple[np.ndarray, tuple[int, int]]:
-    """bytes -> (uint8 [H, W, 3] resized to ``size`` = (H, W), the frame's own (height, width))."""
-    kind = sniff(data)
-    h, w = size
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("error", Image.DecompressionBombWarning)
-            img = Image.open(io.BytesIO(data))
-            src_w, src_h = img.size
-            if not (0 < src_w <= MAX_SIDE and 0 < src_h <= MAX_SIDE and src_w * src_h <= MAX_PIXELS):
-                raise FrameError(_too_big(src_w, src_h))
-            if kind == "JPEG":
+class Opened:
+    """A frame whose header is read and checked, not yet decoded."""
+
+    def __init__(self, data: bytes):
+        self.kind = sniff(data)
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("error", Image.DecompressionBombWarning)
+                self.img = Image.open(io.BytesIO(data))
+                w, h = self.img.size
+        except (Image.DecompressionBombError, Image.DecompressionBombWarning):
+            raise FrameError(_too_big()) from None  # PIL refused it from the header alone
+        except (OSError, SyntaxError, ValueError) as err:
+            raise FrameError(f"corrupt {self.kind} image: {err}") from None
+        if not (0 < w <= MAX_SIDE and 0 < h <= MAX_SIDE and w * h <= MAX_PIXELS):
+            raise FrameError(_too_big(w, h))
+        self.hw = (h, w)
+
+    def work_px(self, size: tuple[int, int]) -> int:
+        """Pixels the decoder will produce for a target ``size`` = (H, W): all of a PNG's, a
+        JPEG's after libjpeg's largest 1/2, 1/4 or 1/8 scale that still covers the target."""
+        (h, w), (th, tw) = self.hw, size
+        if self.kind != "JPEG":
+            return h * w
+        scale = next(s for s in (8, 4, 2, 1) if s == 1 or (w // s >= tw and h // s >= th))
+        return -(-w // scale) * -(-h // scale)
+
+    def decode(self, size: tuple[int, int]) -> np.ndarray:
+        """uint8 [H, W, 3] resized to ``size`` = (H, W)."""
+        h, w = size
+        img = self.img
+        try:
+            if self.kind == "JPEG":
                 img.draft("RGB", (w, h))  # DCT-domain downscale, still at least w x h
             img = img.convert("RGB")
             if img.size != (w, h):
                 img = img.resize((w, h), Image.Resampling.BILINEAR, reducing_gap=None)
-            return np.asarray(img, dtype=np.uint8), (src_h, src_w)
-    except FrameError:
-        raise
-    except (Image.DecompressionBombError, Image.DecompressionBombWarning):
-        raise FrameError(_too_big()) from None  # PIL refused it from the header alone
-    except (OSError, SyntaxError, ValueError) as err:
-        raise FrameError(f"corrupt {kind} image: {err}") from None
+            return np.asarray(img, dtype=np.uint8)
+        except (OSError, SyntaxError, ValueError) as err:
+            raise FrameError(f"corrupt {self.kind} image: {err}") from None
+
+
+def decode_frame(data: bytes, size: tuple[int, int]) -> tuple[np.ndarray, tuple[int, int]]:
+    """bytes -> (uint8 [H, W, 3] resized to ``size`` = (H, W), the frame's own (height, width))."""
+    frame = Opened(data)
+    return frame.decode(size), frame.hw
+
+
+class DecodeRate:
+    """Measured decode seconds per produced pixel, per format (a running average), so a request's
+    decode time is known from its headers before a pixel is decoded."""
+
+    def __init__(self, jpeg_s_per_px: float = 5e-9, png_s_per_px: float = 2e-8):
+        self.s_per_px = {"JPEG": jpeg_s_per_px, "PNG": png_s_per_px}
+
+    def estimate_s(self, frames: list[Opened], size: tuple[int, int]) -> float:
+        return sum(f.work_px(size) * self.s_per_px[f.kind] for f in frames)
+
+    def observe(self, frame: Opened, size: tuple[int, int], seconds: float) -> None:
+        rate = seconds / max(1, frame.work_px(size))
+        self.s_per_px[frame.kind] += 0.1 * (rate - self.s_per_px[frame.kind])
 
 
 def _too_big(w: int | None = None, h: int | None = None) -> str:

@@ -15,6 +15,8 @@ def get_state(request: Request) -> AppState:
 
 
 def require_ready(state: Annotated[AppState, Depends(get_state)]) -> AppState:
+    if state.draining:
+        raise ApiError(503, "draining", "the service is shutting down", headers={"Retry-After": "1"})
     if not state.ready:
         raise ApiError(503, "not_ready", "models are still loading", headers={"Retry-After": "2"})
     return state

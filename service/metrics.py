@@ -70,7 +70,7 @@ class _ScrapeTime:
         for model in self.models:
             s.add_metric([model], counts.get(model, 0))
         yield s
-        q = GaugeMetricFamily("dima_queue_depth", "Requests waiting for a batch", labels=["model"])
+        q = GaugeMetricFamily("dima_queue_depth", "Frames admitted and not yet answered", labels=["model"])
         for model, depth in sorted(self.queue_depths().items()):
             q.add_metric([model], depth)
         yield q
@@ -130,7 +130,7 @@ class ServiceMetrics:
         self.model_info = Gauge("dima_model_info", "Loaded models (value 1)", ["model", "version", "sha256"],
                                 registry=r)  # fmt: skip
         self.ready = Gauge("dima_ready", "1 once every configured model is loaded and warmed", registry=r)
-        self.queue_capacity = Gauge("dima_queue_capacity", "Requests a model queues before 503", ["model"],
+        self.queue_capacity = Gauge("dima_queue_capacity", "Frames a model admits before 503", ["model"],
                                     registry=r)  # fmt: skip
         # what an operator (and the load test's report) needs to read a latency curve: fixed at start
         self.settings_info = Gauge("dima_settings_info", "The serving settings in force (value 1)",

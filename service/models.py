@@ -72,8 +72,12 @@ class ServedModel:
 
     def run(self, frames: list[PlanInput]) -> list[dict[str, np.ndarray]]:
         """Plan a batch: one dict of output arrays (batch axis dropped) per frame, in order."""
-        out = dict(zip(self.outputs, self.session.run(None, self.feed(frames)), strict=True))
+        out = self.run_feed(self.feed(frames))
         return [{k: v[i] for k, v in out.items()} for i in range(len(frames))]
+
+    def run_feed(self, feed: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """The graph on a feed of any batch: every output, by name."""
+        return dict(zip(self.outputs, self.session.run(None, feed), strict=True))
 
     def feed(self, frames: list[PlanInput]) -> dict[str, np.ndarray]:
         """The graph's inputs for a batch of frames (what a KServe V2 client would send)."""

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import asyncio
 import functools
+import math
 import time
 
 import numpy as np
@@ -12,8 +13,9 @@ import numpy as np
 from model.postprocess import decode_agents, decode_map
 from model.world.camera import CAMERAS, CameraRig
 from model.world.classes import AGENT_CLASSES, MAP_CLASSES
-from service.batcher import DeadlineExceeded, QueueFull
-from service.decode import FrameError, decode_frame, scale_ego2img
+from service.admission import Overloaded
+from service.batcher import DeadlineExceeded
+from service.decode import DecodeRate, FrameError, Opened, scale_ego2img
 from service.models import PlanInput, ServedModel
 from service.schemas import Agent, EgoMotion, MapElement, PlanMeta, PlanResponse, Timing, Waypoint
 from service.state import ApiError, AppState
@@ -45,23 +47,98 @@ def rig_ego2img(h: int, w: int) -> np.ndarray:
 
 
 def decode_frames(
-    model: ServedModel, frames: dict[str, bytes], meta: PlanMeta
+    model: ServedModel,
+    frames: dict[str, bytes],
+    meta: PlanMeta,
+    rate: DecodeRate | None = None,
+    budget_s: float = math.inf,
+    left_s: float = math.inf,
 ) -> tuple[np.ndarray, np.ndarray]:
     """All six cameras, in the calling thread (a decode-pool thread when serving) -> images uint8
-    [6, H, W, 3] at the model's size, ego2img [6, 4, 4] for that size."""
-    images, sizes = [], set()
+    [6, H, W, 3] at the model's size, ego2img [6, 4, 4] for that size. The headers come first:
+    frames whose declared pixels would take longer than ``budget_s`` to decode are refused (422),
+    and ones that would not decode in the ``left_s`` the request has left get 504, undecoded."""
+    opened = {}
     for cam in CAMERAS:
         try:
-            img, src = decode_frame(frames[cam], model.image_size)
+            opened[cam] = Opened(frames[cam])
         except FrameError as err:
             raise ApiError(422, "bad_image", f"{cam}: {err}") from None
-        images.append(img)
-        sizes.add(src)
+    sizes = sorted({f.hw for f in opened.values()})
     if len(sizes) != 1:
-        raise ApiError(422, "mixed_sizes", f"all cameras must send one image size, got {sorted(sizes)}")
-    (src_hw,) = sizes
+        raise ApiError(422, "mixed_sizes", f"all cameras must send one image size, got {sizes}")
+    rate = rate or DecodeRate()
+    est = rate.estimate_s(list(opened.values()), model.image_size)
+    if est > budget_s:
+        (h, w), kind = sizes[0], opened[CAMERAS[0]].kind
+        raise ApiError(422, "decode_budget", f"six {w}x{h} {kind} frames would take ~{est * 1e3:.0f} ms "
+                       f"to decode, over the {budget_s * 1e3:.0f} ms a request may spend on it; send "
+                       "camera-size frames, or JPEG (decoded at a fraction of its size)")  # fmt: skip
+    if est > left_s:
+        raise ApiError(504, "deadline", f"~{est * 1e3:.3g} ms of decoding would not end in the "
+                       f"{max(0.0, left_s) * 1e3:.3g} ms left before the deadline")  # fmt: skip
+    images = []
+    for cam in CAMERAS:
+        t = time.perf_counter()
+        try:
+            images.append(opened[cam].decode(model.image_size))
+        except FrameError as err:
+            raise ApiError(422, "bad_image", f"{cam}: {err}") from None
+        rate.observe(opened[cam], model.image_size, time.perf_counter() - t)
+    src_hw = sizes[0]
     e2i = np.asarray(meta.ego2img, np.float32) if meta.ego2img is not None else rig_ego2img(*src_hw)
     return np.stack(images), scale_ego2img(e2i, src_hw, model.image_size)
+
+
+def refused(model_name: str, err: Overloaded) -> ApiError:
+    return ApiError(503, err.reason, f"model {model_name}: {err.message}",
+                    headers={"Retry-After": str(err.retry_after_s)})  # fmt: skip
+
+
+def remaining_s(state: AppState, t0: float) -> float:
+    return state.settings.deadline_ms / 1e3 - (time.perf_counter() - t0)
+
+
+def _deadline(state: AppState) -> ApiError:
+    return ApiError(504, "deadline", f"no plan within {state.settings.deadline_ms:g} ms")
+
+
+async def _decode_and_run(
+    state: AppState, model_name: str, meta: PlanMeta, frames: dict[str, bytes], t0: float
+):
+    """The admitted frame's expensive stages, the deadline checked before each: decode (sized by
+    its headers first), the stream's previous state, the batch. -> (outputs, BatchInfo, decode
+    seconds, previous state or None, why)."""
+    model = state.models[model_name]
+    loop = asyncio.get_running_loop()
+    td = time.perf_counter()
+    budget, left = state.settings.decode_budget_ms / 1e3, remaining_s(state, t0)
+    # one pool task per request, not per camera: splitting the six cameras measured no faster
+    # (PNG 7.0 ms either way) and costs six executor round trips on the hot path
+    images, ego2img = await loop.run_in_executor(
+        state.decoding, decode_frames, model, frames, meta, state.decode_rate, budget, left
+    )
+    decode_s = time.perf_counter() - td
+    state.metrics.decode.labels(model_name).observe(decode_s)
+    state.admission[model_name].observe_decode(decode_s)
+
+    prev, why = None, "no_stream" if not meta.stream_id else "not_temporal"
+    if meta.stream_id and model.temporal:
+        prev, why = state.streams.previous(model_name, meta.stream_id, meta.timestamp,
+                                           state.settings.stream_max_gap_s)  # fmt: skip
+    status = None if meta.ego_status is None else np.asarray(meta.ego_status, np.float32)
+    feed = model.feed([PlanInput(images, ego2img, meta.command_index, status, prev)])
+    left = remaining_s(state, t0)
+    if left <= 0:  # spent decoding: queueing it would only waste a batch slot
+        raise _deadline(state)
+    try:
+        out, info = await state.batchers[model_name].submit(feed, left)
+    except DeadlineExceeded:
+        raise _deadline(state) from None
+    out = {k: v[0] for k, v in out.items()}  # the one row
+    if meta.stream_id and model.temporal:
+        state.streams.put(model_name, meta.stream_id, out["bev"], meta.timestamp)
+    return out, info, decode_s, prev, why
 
 
 async def plan(
@@ -72,32 +149,15 @@ async def plan(
         raise ApiError(
             422, "missing_ego_status", f"model {model_name} plans from the ego status: send ego_status"
         )
-    loop = asyncio.get_running_loop()
-    td = time.perf_counter()
-    # one pool task per request, not per camera: splitting the six cameras measured no faster
-    # (PNG 7.0 ms either way) and costs six executor round trips on the hot path
-    images, ego2img = await loop.run_in_executor(state.decoding, decode_frames, model, frames, meta)
-    decode_s = time.perf_counter() - td
-    state.metrics.decode.labels(model_name).observe(decode_s)
-
-    prev, why = None, "no_stream" if not meta.stream_id else "not_temporal"
-    if meta.stream_id and model.temporal:
-        prev, why = state.streams.previous(model_name, meta.stream_id, meta.timestamp,
-                                           state.settings.stream_max_gap_s)  # fmt: skip
-    status = None if meta.ego_status is None else np.asarray(meta.ego_status, np.float32)
-    item = PlanInput(images, ego2img, meta.command_index, status, prev)
-    remaining = state.settings.deadline_ms / 1e3 - (time.perf_counter() - t0)
-    if remaining <= 0:  # spent decoding: queueing it would only waste a batch slot
-        raise ApiError(504, "deadline", f"no plan within {state.settings.deadline_ms:g} ms")
+    admission = state.admission[model_name]
+    try:  # before any work: a refusal costs microseconds, not a decode
+        admission.admit(1, state.settings.deadline_ms / 1e3 - (time.perf_counter() - t0))
+    except Overloaded as err:
+        raise refused(model_name, err) from None
     try:
-        out, info = await state.batchers[model_name].submit(item, remaining)
-    except QueueFull:
-        raise ApiError(503, "queue_full", f"model {model_name} is at capacity; retry shortly",
-                       headers={"Retry-After": "1"}) from None  # fmt: skip
-    except DeadlineExceeded:
-        raise ApiError(504, "deadline", f"no plan within {state.settings.deadline_ms:g} ms") from None
-    if meta.stream_id and model.temporal:
-        state.streams.put(model_name, meta.stream_id, out["bev"], meta.timestamp)
+        out, info, decode_s, prev, why = await _decode_and_run(state, model_name, meta, frames, t0)
+    finally:
+        admission.release(1)
     state.metrics.queue.labels(model_name, "vision").observe(info.queue_s)
     state.metrics.inference.labels(model_name, "vision").observe(info.inference_s)
     state.metrics.planned(model_name, "vision")

@@ -29,8 +29,14 @@ class Settings(BaseSettings):
         description="how long a batch waits for company; 0 takes what is queued, and batches still "
         "form under load from the requests that arrive while the previous batch runs",
     )  # fmt: skip
-    queue_size: int = Field(64, ge=1, le=10_000, description="requests queued per model before 503")
+    queue_size: int = Field(
+        64, ge=1, le=10_000, description="frames a model admits at once (decoding, queued or running; a V2 "
+        "request counts its batch); beyond, or when the backlog would miss the deadline, 503 at once"
+    )  # fmt: skip
     deadline_ms: float = Field(2000.0, gt=0, description="a request not answered by then gets 504")
+    decode_budget_ms: float = Field(
+        500.0, gt=0, description="a frame whose headers declare more pixels than decode in this long gets 422"
+    )
     max_body_mb: float = Field(32.0, gt=0, description="larger request bodies get 413")
     max_uploads: int = Field(32, ge=1, le=10_000, description="request bodies received at once; more get 503")
     api_key: SecretStr | None = Field(None, description="bearer key for all but health, metrics")
@@ -40,4 +46,7 @@ class Settings(BaseSettings):
         0.75, gt=0, description="frames with timestamps fuse the previous state only within this gap "
         "(one 2 Hz keyframe, 0.5 s, plus slack)"
     )  # fmt: skip
+    drain_grace_s: float = Field(
+        10.0, gt=0, le=3600, description="after SIGTERM: how long in-flight requests may finish before exit"
+    )
     warmup_runs: int = Field(3, ge=0, le=100, description="inference runs per model before ready")

@@ -8,11 +8,14 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import time
 from collections import defaultdict
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
+from service.admission import Admission
 from service.batcher import MicroBatcher
+from service.decode import DecodeRate
 from service.metrics import SETTINGS_INFO, ServiceMetrics
 from service.models import ModelLoadError, ServedModel, load_model
 from service.settings import Settings
@@ -35,11 +38,15 @@ class AppState:
     settings: Settings
     models: dict[str, ServedModel] = field(default_factory=dict)
     batchers: dict[str, MicroBatcher] = field(default_factory=dict)
+    admission: dict[str, Admission] = field(default_factory=dict)
+    decode_rate: DecodeRate = field(default_factory=DecodeRate)
     streams: StreamStates | None = None
     metrics: ServiceMetrics | None = None
     inference: ThreadPoolExecutor | None = None
     decoding: ThreadPoolExecutor | None = None
     ready: bool = False
+    draining: bool = False  # SIGTERM came: not ready, no new work (service.server)
+    active: int = 0  # work requests (POST) in flight, counted by the intake middleware
     load_errors: dict[str, str] = field(default_factory=dict)  # model -> why it did not load
     stats: dict[str, ModelStats] = field(
         default_factory=lambda: defaultdict(ModelStats)
@@ -64,20 +71,29 @@ class AppState:
         for name, model in self.models.items():
             self.metrics.model_info.labels(name, model.version, model.sha256).set(1)
             self.metrics.queue_capacity.labels(name).set(s.queue_size)
-            batcher = MicroBatcher(model.run, self.inference, s.max_batch, s.max_batch_delay_ms / 1e3,
-                                   s.queue_size, on_batch=self._batch_observer(name))  # fmt: skip
+            t = time.perf_counter()
+            await loop.run_in_executor(self.inference, model.warmup, s.warmup_runs)
+            frame_s = (time.perf_counter() - t) / max(1, s.warmup_runs) if s.warmup_runs else 0.05
+            self.admission[name] = Admission(s.queue_size, frame_s, decode_threads=s.decode_threads)
+            batcher = MicroBatcher(model.run_feed, self.inference, s.max_batch, s.max_batch_delay_ms / 1e3,
+                                   on_batch=self._batch_observer(name))  # fmt: skip
             batcher.start()
             self.batchers[name] = batcher
-            await loop.run_in_executor(self.inference, model.warmup, s.warmup_runs)
         self.ready = not self.load_errors
         self.metrics.ready.set(float(self.ready))
 
+    def begin_drain(self) -> None:
+        self.draining, self.ready = True, False
+        if self.metrics is not None:
+            self.metrics.ready.set(0.0)
+
     def _queue_depths(self) -> dict[str, int]:
-        return {name: b.depth for name, b in self.batchers.items()}
+        return {name: a.in_system for name, a in self.admission.items()}
 
     def _batch_observer(self, name: str):
-        def observe(size: int, seconds: float) -> None:
+        def observe(size: int, seconds: float) -> None:  # in the event loop, after each batch
             self.metrics.batch.labels(name, "vision").observe(size)
+            self.admission[name].observe_batch(size, seconds)
 
         return observe
 

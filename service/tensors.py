@@ -110,6 +110,37 @@ def to_array(t: Tensor, blob: bytes | None) -> np.ndarray:
     return arr.astype(dtype.newbyteorder("="), copy=False)
 
 
+def infer_inputs(model, body: bytes, header_length: str | None, max_batch: int):
+    """A V2 infer body checked against a served model's graph -> (request, feed of native arrays,
+    outputs wanted, which of them go back binary). Any mismatch is a 400 that says what."""
+    req, blobs = parse_request(body, header_length)
+    specs = {s["name"]: s for s in model.manifest["inputs"]}
+    given = {t.name: t for t in req.inputs}
+    missing = [n for n in model.inputs if n not in given]
+    extra = [n for n in given if n not in model.inputs]
+    if missing or extra:
+        raise _bad(f"inputs are {model.inputs}; missing {missing}, unexpected {extra}")
+    feed, batch = {}, None
+    for n in model.inputs:
+        t, spec = given[n], specs[n]
+        if t.datatype != DTYPES[spec["dtype"]]:
+            raise _bad(f"{n}: datatype {t.datatype}, expected {DTYPES[spec['dtype']]}")
+        if len(t.shape) != len(spec["shape"]) or list(t.shape[1:]) != spec["shape"][1:]:
+            raise _bad(f"{n}: shape {t.shape}, expected {['N', *spec['shape'][1:]]}")
+        batch = t.shape[0] if batch is None else batch
+        if t.shape[0] != batch or not 1 <= batch <= max_batch:
+            raise _bad(f"{n}: batch {t.shape[0]}; one batch in 1..{max_batch} for all")
+        feed[n] = to_array(t, blobs.get(n))
+        check_values(n, feed[n], len(model.manifest["commands"]))
+    wanted = [o.name for o in req.outputs] if req.outputs else model.outputs
+    unknown = [o for o in wanted if o not in model.outputs]
+    if unknown:
+        raise _bad(f"unknown outputs {unknown}; the graph has {model.outputs}")
+    everything = bool(req.parameters.get("binary_data_output"))  # tritonclient's default
+    asked = {o.name: o.parameters.get("binary_data", everything) for o in req.outputs or []}
+    return req, feed, wanted, {n for n in wanted if asked.get(n, everything)}
+
+
 def encode_response(head: dict, outputs: dict[str, np.ndarray], binary: set[str]) -> tuple[bytes, dict]:
     """The response body and its extra headers: JSON tensors, binary ones appended after."""
     tensors, blobs = [], []

@@ -18,6 +18,8 @@ def readyz(state: StateDep, response: Response) -> dict:
     if not state.ready:
         response.status_code = 503
     body = {"ready": state.ready, "models": sorted(state.models)}
+    if state.draining:
+        body["draining"] = True
     if state.load_errors:
         body["errors"] = state.load_errors
     return body

@@ -14,6 +14,7 @@ from pydantic import ValidationError
 from starlette.datastructures import UploadFile
 
 from service.deps import AuthDep, ReadyDep
+from service.openapi import PLAN_BODY, errors
 from service.planning import INCLUDES, check_cameras, plan
 from service.schemas import PlanJSON, PlanMeta, PlanResponse
 from service.state import ApiError
@@ -67,7 +68,8 @@ async def _read_json(request: Request) -> tuple[PlanMeta, dict[str, bytes]]:
 
 
 @router.post("/plan", summary="plan a trajectory from six camera frames", response_model=PlanResponse,
-             response_model_exclude_none=True)  # fmt: skip
+             response_model_exclude_none=True, openapi_extra=PLAN_BODY,
+             responses=errors(401, 404, 409, 413, 415, 422, 503, 504))  # fmt: skip
 async def post_plan(
     request: Request,
     state: ReadyDep,

@@ -11,9 +11,13 @@ import time
 
 from fastapi import APIRouter, Request, Response
 
+from service.admission import Overloaded
+from service.batcher import DeadlineExceeded, rows_of
 from service.deps import AuthDep, ReadyDep, StateDep
+from service.openapi import V2_INFER_BODY, errors
+from service.planning import refused, remaining_s
 from service.state import ApiError, AppState
-from service.tensors import DTYPES, HEADER, check_values, encode_response, parse_request, to_array
+from service.tensors import DTYPES, HEADER, encode_response, infer_inputs
 
 router = APIRouter(prefix="/v2", tags=["kserve-v2"])
 MAX_BATCH = 64
@@ -93,40 +97,34 @@ def model_ready(name: str, state: StateDep, response: Response) -> dict:
     return {"name": name, "ready": state.ready}
 
 
-@router.post("/models/{name}/infer", dependencies=[AuthDep])
+@router.post("/models/{name}/infer", dependencies=[AuthDep], openapi_extra=V2_INFER_BODY,
+             responses=errors(400, 401, 404, 413, 503, 504, v2=True))  # fmt: skip
 async def infer(name: str, request: Request, state: ReadyDep) -> Response:
-    model = _model(state, name)
-    req, blobs = parse_request(await request.body(), request.headers.get(HEADER))
-    specs = {s["name"]: s for s in model.manifest["inputs"]}
-    given = {t.name: t for t in req.inputs}
-    missing = [n for n in model.inputs if n not in given]
-    extra = [n for n in given if n not in model.inputs]
-    if missing or extra:
-        raise ApiError(400, "bad_tensor", f"inputs are {model.inputs}; missing {missing}, unexpected {extra}")
-    feed, batch = {}, None
-    for n in model.inputs:
-        t, spec = given[n], specs[n]
-        if t.datatype != DTYPES[spec["dtype"]]:
-            raise ApiError(400, "bad_tensor", f"{n}: datatype {t.datatype}, expected {DTYPES[spec['dtype']]}")
-        if len(t.shape) != len(spec["shape"]) or list(t.shape[1:]) != spec["shape"][1:]:
-            raise ApiError(400, "bad_tensor", f"{n}: shape {t.shape}, expected {['N', *spec['shape'][1:]]}")
-        batch = t.shape[0] if batch is None else batch
-        if t.shape[0] != batch or not 1 <= batch <= MAX_BATCH:
-            raise ApiError(400, "bad_tensor", f"{n}: batch {t.shape[0]}; one batch in 1..{MAX_BATCH} for all")
-        feed[n] = to_array(t, blobs.get(n))
-        check_values(n, feed[n], len(model.manifest["commands"]))
-    wanted = [o.name for o in req.outputs] if req.outputs else model.outputs
-    unknown = [o for o in wanted if o not in model.outputs]
-    if unknown:
-        raise ApiError(400, "bad_tensor", f"unknown outputs {unknown}; the graph has {model.outputs}")
-    everything = bool(req.parameters.get("binary_data_output"))  # tritonclient's default
-    asked = {o.name: o.parameters.get("binary_data", everything) for o in req.outputs or []}
-    binary = {n for n in wanted if asked.get(n, everything)}
-    loop = asyncio.get_running_loop()
     t0 = time.perf_counter()
-    results = await loop.run_in_executor(state.inference, lambda: model.session.run(wanted, feed))
-    took = time.perf_counter() - t0
-    state.stats[name].ok(took, 0.0, took, batch)
+    model = _model(state, name)
+    request.state.model = name
+    body, loop = await request.body(), asyncio.get_running_loop()
+    # parsing a large JSON tensor takes long: in the decode pool, never on the event loop
+    req, feed, wanted, binary = await loop.run_in_executor(
+        state.decoding, infer_inputs, model, body, request.headers.get(HEADER), MAX_BATCH
+    )
+    batch = rows_of(feed)
+    admission = state.admission[name]
+    if batch > admission.capacity:
+        raise ApiError(400, "bad_tensor", f"batch {batch} is over the {admission.capacity} frames model "
+                       f"{name} admits at once; split it")  # fmt: skip
+    try:
+        admission.admit(batch, remaining_s(state, t0))
+    except Overloaded as err:
+        raise refused(name, err) from None
+    try:
+        out, info = await state.batchers[name].submit(feed, remaining_s(state, t0))
+    except DeadlineExceeded:
+        raise ApiError(504, "deadline", f"no answer within {state.settings.deadline_ms:g} ms") from None
+    finally:
+        admission.release(batch)
+    state.stats[name].ok(time.perf_counter() - t0, info.queue_s, info.inference_s, batch)
+    state.metrics.planned(name, "vision", batch)
     head = {"model_name": name, "model_version": model.version, "id": req.id}
-    content, headers = encode_response(head, dict(zip(wanted, results, strict=True)), binary)
+    content, headers = encode_response(head, {n: out[n] for n in wanted}, binary)
     return Response(content, headers=headers)

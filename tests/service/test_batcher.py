@@ -1,83 +1,118 @@
-"""Micro-batching: concurrent requests share a call, results stay theirs, limits are enforced."""
+"""Micro-batching: concurrent jobs share a call, results stay theirs, large jobs are sliced and
+share batches fairly, deadlines are enforced."""
 
 import asyncio
 import threading
-import time
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import pytest
 
-from service.batcher import DeadlineExceeded, MicroBatcher, QueueFull
+from service.batcher import DeadlineExceeded, MicroBatcher
 
 
 def _run(coro):
     return asyncio.run(coro)
 
 
-def test_concurrent_requests_share_batches_and_keep_their_results():
+def feed(values) -> dict[str, np.ndarray]:
+    v = np.asarray(values, np.float32)
+    return {"x": v, "y": np.stack([v, -v], 1)}  # two inputs, rows on axis 0
+
+
+def times_ten(calls: list):
+    def run(f):
+        calls.append(f["x"].tolist())
+        return {"out": f["x"] * 10, "pair": f["y"]}
+
+    return run
+
+
+def test_concurrent_jobs_share_batches_and_keep_their_rows():
     calls = []
 
-    def run(items):
-        calls.append(len(items))
-        time.sleep(0.01)
-        return [x["v"] * 10 for x in items]
-
     async def main():
-        b = MicroBatcher(run, ThreadPoolExecutor(1), max_batch=4, max_delay_s=0.02, queue_size=64)
+        b = MicroBatcher(times_ten(calls), ThreadPoolExecutor(1), max_batch=4, max_delay_s=0.02)
         b.start()
-        # items holding arrays (as frames do) must not be compared by value
-        out = await asyncio.gather(*(b.submit({"v": i, "a": np.zeros(3)}, timeout_s=5) for i in range(10)))
+        out = await asyncio.gather(*(b.submit(feed([i]), timeout_s=5) for i in range(10)))
         await b.stop()
         return out
 
     out = _run(main())
-    assert [r for r, _ in out] == [i * 10 for i in range(10)]
-    assert max(calls) == 4 and sum(calls) == 10 and len(calls) < 10
-    assert all(info.batch_size in calls and info.queue_s >= 0 for _, info in out)
+    assert [r["out"].tolist() for r, _ in out] == [[i * 10.0] for i in range(10)]
+    assert [r["pair"].tolist() for r, _ in out] == [[[i, -i]] for i in range(10)]
+    sizes = [len(c) for c in calls]
+    assert max(sizes) == 4 and sum(sizes) == 10 and len(sizes) < 10
+    assert all(info.batch_size in sizes and info.queue_s >= 0 for _, info in out)
 
 
-def test_full_queue_refuses_at_once_and_deadline_is_enforced():
-    release = threading.Event()
+def test_a_large_job_is_sliced_and_a_small_one_is_not_stuck_behind_it():
+    calls, started = [], threading.Event()
+    gate = threading.Event()
 
-    def run(items):
-        release.wait(5)
-        return items
+    def run(f):
+        started.set()
+        gate.wait(5)  # hold the first batch until the small job has arrived
+        return times_ten(calls)(f)
 
     async def main():
-        b = MicroBatcher(run, ThreadPoolExecutor(1), max_batch=1, max_delay_s=0.0, queue_size=1)
+        b = MicroBatcher(run, ThreadPoolExecutor(1), max_batch=4)
         b.start()
-        first = asyncio.ensure_future(b.submit("a", timeout_s=5))  # taken into the (blocked) batch
-        await asyncio.sleep(0.05)
-        second = asyncio.ensure_future(b.submit("b", timeout_s=0.1))  # waits in the queue
+        big = asyncio.ensure_future(b.submit(feed(range(100, 120)), timeout_s=5))  # 20 rows
+        while not started.is_set():
+            await asyncio.sleep(0.001)
+        small = asyncio.ensure_future(b.submit(feed([7]), timeout_s=5))
         await asyncio.sleep(0.01)
-        t = time.monotonic()
-        with pytest.raises(QueueFull):
-            await b.submit("c", timeout_s=5)
-        refused_in = time.monotonic() - t
-        with pytest.raises(DeadlineExceeded):
-            await second
-        release.set()
-        assert (await first)[0] == "a"
+        gate.set()
+        out = await asyncio.gather(big, small)
         await b.stop()
-        return refused_in
+        return out
 
-    assert _run(main()) < 0.05
+    (big, _), (small, _) = _run(main())
+    assert big["out"].tolist() == [10.0 * v for v in range(100, 120)]  # all its rows, in order
+    assert small["out"].tolist() == [70.0]
+    assert all(len(c) <= 4 for c in calls)
+    assert any(7.0 in c for c in calls[:2])  # the small job rode in the batch after the first, not the sixth
 
 
-def test_a_failing_batch_fails_its_requests_and_the_batcher_keeps_serving():
-    def run(items):
-        if "bad" in items:
-            raise RuntimeError("boom")
-        return items
+def test_a_job_past_its_deadline_is_not_run():
+    gate = threading.Event()
+    calls = []
+
+    def run(f):
+        gate.wait(5)
+        return times_ten(calls)(f)
 
     async def main():
-        b = MicroBatcher(run, ThreadPoolExecutor(1), max_batch=1, max_delay_s=0.0)
+        b = MicroBatcher(run, ThreadPoolExecutor(1), max_batch=1)
+        b.start()
+        first = asyncio.ensure_future(b.submit(feed([1]), timeout_s=5))
+        await asyncio.sleep(0.05)
+        with pytest.raises(DeadlineExceeded):
+            await b.submit(feed([2]), timeout_s=0.05)
+        gate.set()
+        got = (await first)[0]["out"].tolist()
+        await asyncio.sleep(0.05)
+        await b.stop()
+        return got
+
+    assert _run(main()) == [10.0]
+    assert [2.0] not in calls
+
+
+def test_a_failing_batch_fails_its_jobs_and_the_batcher_keeps_serving():
+    def run(f):
+        if (f["x"] < 0).any():
+            raise RuntimeError("boom")
+        return {"out": f["x"]}
+
+    async def main():
+        b = MicroBatcher(run, ThreadPoolExecutor(1), max_batch=1)
         b.start()
         with pytest.raises(RuntimeError, match="boom"):
-            await b.submit("bad", timeout_s=5)
-        ok = await b.submit("good", timeout_s=5)
+            await b.submit(feed([-1, 2]), timeout_s=5)
+        ok = await b.submit(feed([3]), timeout_s=5)
         await b.stop()
-        return ok[0]
+        return ok[0]["out"].tolist()
 
-    assert _run(main()) == "good"
+    assert _run(main()) == [3.0]

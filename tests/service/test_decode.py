@@ -9,7 +9,7 @@ import pytest
 from PIL import Image
 
 from model.world.camera import CameraRig
-from service.decode import FrameError, decode_frame, scale_ego2img
+from service.decode import DecodeRate, FrameError, Opened, decode_frame, scale_ego2img
 
 
 def _encode(array: np.ndarray, fmt: str, **kw) -> bytes:
@@ -79,3 +79,35 @@ def test_scaled_ego2img_projects_like_the_rig_at_the_new_size():
     s2 = scale_ego2img(big.ego2img, (900, 1600), (96, 160))
     np.testing.assert_allclose(s2[:, 0], small.ego2img[:, 0], rtol=1e-5, atol=1e-4)
     assert not np.allclose(s2[:, 1], small.ego2img[:, 1])
+
+
+def test_decode_work_is_known_from_the_header(camera_frame):
+    jpeg, png = Opened(_encode(camera_frame, "JPEG")), Opened(_encode(camera_frame, "PNG"))
+    assert png.work_px((96, 160)) == 1600 * 900  # a PNG decodes in full
+    assert jpeg.work_px((96, 160)) == 200 * 113  # libjpeg's 1/8 scale still covers 160x96
+    assert jpeg.work_px((300, 500)) == 800 * 450  # 1/4 would not: 1/2
+    rate = DecodeRate(jpeg_s_per_px=1e-9, png_s_per_px=1e-8)
+    assert rate.estimate_s([png, jpeg], (96, 160)) == pytest.approx(1600 * 900 * 1e-8 + 200 * 113 * 1e-9)
+    for _ in range(200):
+        rate.observe(png, (96, 160), seconds=0.0288)
+    assert rate.s_per_px["PNG"] == pytest.approx(2e-8, rel=0.01)
+
+
+def test_frames_too_costly_to_decode_are_refused_by_their_headers(model_repo, scene_jpegs):
+    """Six 8000x4800 PNGs (a few hundred KB, 230 MP to decode): 422 from the headers alone, and
+    the service keeps serving camera-size frames."""
+    import httpx
+
+    from service.settings import Settings
+    from tests.service.conftest import Server, multipart
+
+    big = _encode(np.zeros((4800, 8000, 3), np.uint8), "PNG")
+    assert len(big) < 1_000_000
+    settings = Settings(model_dir=model_repo, models=["tiny"], ort_threads=1, warmup_runs=0)
+    with Server(settings) as s:
+        bombs = {c: big for c in scene_jpegs[0]}
+        r = httpx.post(f"{s.url}/plan", timeout=60, **multipart(bombs, {"command": "left"}))
+        assert r.status_code == 422 and r.json()["reason"] == "decode_budget", r.text
+        assert "8000x4800 PNG" in r.json()["detail"]
+        ok = httpx.post(f"{s.url}/plan", timeout=60, **multipart(scene_jpegs[0], {"command": "left"}))
+        assert ok.status_code == 200

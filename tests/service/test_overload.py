@@ -46,23 +46,24 @@ def binary_infer(url: str, batch: int) -> int:
     return r.status_code
 
 
-def in_flight(url: str, endpoint: str) -> float:
+def gauge(url: str, series: str) -> float:
     for line in httpx.get(f"{url}/metrics").text.splitlines():
-        if line.startswith(f'dima_requests_in_flight{{endpoint="{endpoint}"}}'):
+        if line.startswith(series + " "):
             return float(line.split()[-1])
     return 0.0
 
 
-def test_full_queue_answers_503_at_once_and_the_service_recovers(model_repo, scene_jpegs):
-    settings = Settings(model_dir=model_repo, models=["tiny"], ort_threads=1, max_batch=1, queue_size=1,
+def test_a_full_model_answers_503_at_once_and_the_service_recovers(model_repo, scene_jpegs):
+    settings = Settings(model_dir=model_repo, models=["tiny"], ort_threads=1, max_batch=1, queue_size=64,
                         deadline_ms=60_000, warmup_runs=0)  # fmt: skip
     frame = small_pngs(scene_jpegs[0])
     with Server(settings) as s, concurrent.futures.ThreadPoolExecutor(12) as pool:
-        # two large raw-tensor batches hold the inference thread, so /plan requests can only queue
-        hogs = [pool.submit(binary_infer, s.url, 64) for _ in range(2)]
+        # a raw-tensor batch of 63 frames fills all but one of the model's 64, so of the /plan
+        # requests sent meanwhile at most one is admitted at a time and the rest are refused
+        hogs = [pool.submit(binary_infer, s.url, 63)]
         deadline = time.monotonic() + 30
-        while in_flight(s.url, "/v2/models/tiny/infer") < 1 and time.monotonic() < deadline:
-            time.sleep(0.005)
+        while gauge(s.url, 'dima_queue_depth{model="tiny"}') < 63 and time.monotonic() < deadline:
+            time.sleep(0.002)
 
         def plan():
             files = [(c, (f"{c}.png", frame[c], "image/png")) for c in CAMERAS]
@@ -70,11 +71,13 @@ def test_full_queue_answers_503_at_once_and_the_service_recovers(model_repo, sce
             return httpx.post(f"{s.url}/plan", files=files, timeout=60)
 
         answers = list(pool.map(lambda _: plan(), range(8)))
-        assert [h.result() for h in hogs] == [200, 200]
+        assert [h.result() for h in hogs] == [200]
         codes = sorted(r.status_code for r in answers)
         assert set(codes) <= {200, 503} and 503 in codes, codes
         full = next(r for r in answers if r.status_code == 503)
-        assert full.headers["Retry-After"] == "1" and full.json()["reason"] == "queue_full"
+        assert int(full.headers["Retry-After"]) >= 1 and full.json()["reason"] == "queue_full"
+        assert "63 frames in the system" in full.json()["detail"] or "64 frames" in full.json()["detail"]
+        assert binary_infer(s.url, 65) == 400  # more frames than the model ever admits: split it
         assert plan().status_code == 200  # it keeps serving once the queue drains
         failures = httpx.get(f"{s.url}/metrics").text
         assert 'dima_request_failures_total{endpoint="/plan",reason="queue_full"}' in failures
@@ -84,7 +87,7 @@ def test_a_request_past_its_deadline_gets_504(model_repo, scene_jpegs):
     settings = Settings(model_dir=model_repo, models=["tiny"], ort_threads=1, deadline_ms=0.5, warmup_runs=0)
     with Server(settings) as s:
         r = httpx.post(f"{s.url}/plan", timeout=30, **multipart(scene_jpegs[0], META))
-        assert r.status_code == 504 and r.json()["reason"] == "deadline" and "0.5 ms" in r.json()["detail"]
+        assert r.status_code == 504 and r.json()["reason"] == "deadline" and " ms" in r.json()["detail"]
         assert httpx.get(f"{s.url}/healthz").status_code == 200
 
 

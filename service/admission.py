@@ -1,0 +1,76 @@
+"""Admission control: how many frames a model takes in, decided before any work is done on them.
+
+Every inference path (/plan, V2 infer, later /ask) asks for its frames (a /plan one, a V2 request
+its batch) before decoding or parsing tensors. A model holds at most ``capacity`` frames in the
+system (decoding, queued or running), and takes a request only when the work already admitted,
+at the model's measured cost per frame, leaves it time to finish within its deadline. Otherwise
+it is refused at once (503 with Retry-After) instead of queueing into a slow 504: under overload
+the refusals cost microseconds and the admitted requests still meet their deadlines.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from contextlib import contextmanager
+
+HEADROOM = 0.8  # admit only what the estimate finishes within 80% of the time left: costs vary
+EWMA = 0.1  # weight of the newest measurement in the running cost
+
+
+class Overloaded(Exception):
+    def __init__(self, reason: str, message: str, retry_after_s: int):
+        super().__init__(message)
+        self.reason, self.message, self.retry_after_s = reason, message, retry_after_s
+
+
+class Admission:
+    def __init__(self, capacity: int, frame_s: float, decode_s: float = 0.0, decode_threads: int = 1):
+        """``frame_s``: inference seconds per frame to start from (the warm-up's); ``decode_s``:
+        decode seconds per /plan frame (six images), shared by ``decode_threads`` threads."""
+        self.capacity, self.frame_s, self.decode_s = capacity, frame_s, decode_s
+        self.decode_threads = decode_threads
+        self.in_system = 0
+        self._lock = threading.Lock()  # costs are measured in executor threads
+
+    @property
+    def cost_s(self) -> float:
+        """Seconds a frame adds to the backlog (inference, plus its share of the decode pool)."""
+        return self.frame_s + self.decode_s / self.decode_threads
+
+    def backlog_s(self, frames: int = 0) -> float:
+        """Estimated seconds until ``frames`` more frames would be done."""
+        return (self.in_system + frames) * self.cost_s
+
+    def admit(self, frames: int, remaining_s: float) -> None:
+        """Take ``frames`` in, or raise Overloaded. Call ``release`` when they are done."""
+        if self.in_system + frames > self.capacity:
+            raise Overloaded("queue_full", f"{self.in_system} frames in the system (capacity "
+                             f"{self.capacity}); retry shortly", self._retry_after())  # fmt: skip
+        if self.in_system and self.backlog_s(frames) > HEADROOM * remaining_s:
+            est, left = self.backlog_s(frames) * 1e3, remaining_s * 1e3
+            msg = f"the backlog would take ~{est:.0f} ms, past the {left:.0f} ms left; retry shortly"
+            raise Overloaded("overloaded", msg, self._retry_after())
+        self.in_system += frames
+
+    def release(self, frames: int) -> None:
+        self.in_system -= frames
+
+    @contextmanager
+    def slot(self, frames: int, remaining_s: float):
+        self.admit(frames, remaining_s)
+        try:
+            yield
+        finally:
+            self.release(frames)
+
+    def observe_batch(self, frames: int, seconds: float) -> None:
+        with self._lock:
+            self.frame_s += EWMA * (seconds / frames - self.frame_s)
+
+    def observe_decode(self, seconds: float) -> None:
+        with self._lock:
+            self.decode_s += EWMA * (seconds - self.decode_s)
+
+    def _retry_after(self) -> int:
+        return max(1, math.ceil(self.backlog_s()))

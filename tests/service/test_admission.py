@@ -1,0 +1,40 @@
+"""Admission control: frames are counted, and a request is refused when the system is full or
+the backlog could not finish before its deadline."""
+
+import pytest
+
+from service.admission import Admission, Overloaded
+
+
+def test_capacity_is_counted_in_frames_and_released():
+    a = Admission(capacity=8, frame_s=0.001)
+    a.admit(6, remaining_s=2.0)  # a six-frame V2 batch
+    a.admit(1, remaining_s=2.0)
+    with pytest.raises(Overloaded) as err:
+        a.admit(2, remaining_s=2.0)
+    assert err.value.reason == "queue_full" and err.value.retry_after_s >= 1
+    a.release(6)
+    a.admit(2, remaining_s=2.0)
+    assert a.in_system == 3
+
+
+def test_a_backlog_that_would_miss_the_deadline_is_refused():
+    a = Admission(capacity=1000, frame_s=0.05, decode_s=0.02, decode_threads=2)
+    assert a.cost_s == pytest.approx(0.06)
+    a.admit(1, remaining_s=0.01)  # an idle model takes anything: the deadline itself answers
+    for _ in range(25):
+        a.admit(1, remaining_s=2.0)
+    with pytest.raises(Overloaded) as err:  # 27 frames x 60 ms > 80% of 2 s
+        a.admit(1, remaining_s=2.0)
+    assert err.value.reason == "overloaded" and "ms" in err.value.message
+    with a.slot(1, remaining_s=10.0):
+        assert a.in_system == 27
+    assert a.in_system == 26
+
+
+def test_costs_follow_what_is_measured():
+    a = Admission(capacity=10, frame_s=1.0)
+    for _ in range(100):
+        a.observe_batch(frames=4, seconds=0.04)
+        a.observe_decode(0.01)
+    assert a.frame_s == pytest.approx(0.01, rel=0.01) and a.decode_s == pytest.approx(0.01, rel=0.01)
