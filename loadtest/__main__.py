@@ -23,7 +23,7 @@ from functools import partial
 import httpx
 from tqdm import tqdm
 
-from loadtest import cli, fuzz, report
+from loadtest import cli, fuzz, overload, report, soak
 from loadtest.closedloop import run_locust
 from loadtest.frames import Bodies, camera_frames, load_keyframes, model_frames
 from loadtest.observe import CpuMeter, breakdown, machine, scrape, wait_idle
@@ -257,6 +257,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.cmd == "fuzz":
             return fuzz.main(args)
+        if args.cmd == "overload":
+            return overload.main(args)
+        if args.cmd == "soak":
+            return soak.main(args)
         return compare(args, argv)
     except Refused as err:
         print(f"python -m loadtest: error: {err}", file=sys.stderr)

@@ -8,7 +8,7 @@ import re
 from pathlib import Path
 from urllib.parse import urlsplit
 
-from loadtest import fuzz
+from loadtest import fuzz, overload, soak
 
 SMOKE = {"users": [1, 2], "duration": 2.0, "open_duration": 2.0, "warmup": 2}
 DEFAULTS = {"users": [1, 2, 4, 8], "duration": 30.0, "warmup": 5}
@@ -120,6 +120,8 @@ def parser() -> argparse.ArgumentParser:
     c.add_argument("--out", type=Path, required=True, help="report folder")
     c.add_argument("--smoke", action="store_true", help="a few seconds in all, for tests")
     fuzz.add_parser(sub)
+    overload.add_parser(sub)
+    soak.add_parser(sub)
     return p
 
 

@@ -10,6 +10,7 @@ import socket
 import subprocess
 import sys
 import time
+from collections.abc import Sequence
 from pathlib import Path
 
 import httpx
@@ -24,12 +25,13 @@ def unused_port() -> int:
 
 
 def launch(
-    model_dir: Path, models: list[str], threads: int, ready_s: float = 120.0
+    model_dir: Path, models: list[str], threads: int, ready_s: float = 120.0, extra: Sequence[str] = ()
 ) -> tuple[subprocess.Popen, str]:
-    """Start ``python -m service`` on a free loopback port; return it once ``/readyz`` says 200."""
+    """Start ``python -m service`` on a free loopback port (``extra``: more of its flags); return
+    it once ``/readyz`` says 200."""
     port = unused_port()
     argv = [sys.executable, "-m", "service", "--port", str(port), "--model_dir", str(model_dir),
-            "--models", json.dumps(models), "--ort_threads", str(threads)]  # fmt: skip
+            "--models", json.dumps(models), "--ort_threads", str(threads), *extra]  # fmt: skip
     proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     base = f"http://127.0.0.1:{port}"
     give_up = time.monotonic() + ready_s

@@ -1,0 +1,226 @@
+"""``python -m loadtest overload [--clients 64] [--duration 20s] [--out DIR]``: the service under
+more load than it can take, measured against a dima-serve started here for each part.
+
+1. capacity: /plan from one closed-loop client per core (the throughput to keep);
+2. overload: ``--clients`` closed-loop clients; every answer's code and latency: the refusals
+   (503) should come in milliseconds, the admitted requests should meet their deadline (no 504),
+   and good throughput should stay near the capacity;
+3. V2 flood: /plan at one client alone, then beside ``--flood`` clients sending batch-64 binary V2
+   requests (~23 MB each for Tiny), with the server's peak RSS;
+4. drain: SIGTERM under load with one upload stalled mid-body: how soon /readyz answers 503, how
+   the requests in flight end, and how long until the process exits.
+Camera JPEGs (1600x900) as a rig sends them. Writes DIR/overload.json.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import signal
+import socket
+import threading
+import time
+from pathlib import Path
+
+import httpx
+import numpy as np
+
+from loadtest.frames import Bodies, camera_frames, load_keyframes
+from loadtest.server import launch
+
+DTYPES = {"UINT8": np.uint8, "FP32": np.float32, "INT64": np.int64}
+
+
+class Rss:
+    """Peak resident memory of a process, sampled every 50 ms in a thread (Linux /proc)."""
+
+    def __init__(self, pid: int):
+        self.pid, self.peak_mb, self._stop = pid, 0.0, threading.Event()
+
+    def now_mb(self) -> float:
+        with open(f"/proc/{self.pid}/status") as f:
+            kb = next(int(line.split()[1]) for line in f if line.startswith("VmRSS:"))
+        return kb / 1024
+
+    def __enter__(self):
+        self.peak_mb = self.now_mb()
+
+        def sample():
+            while not self._stop.wait(0.05):
+                self.peak_mb = max(self.peak_mb, self.now_mb())
+
+        self._thread = threading.Thread(target=sample, daemon=True)
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self._stop.set()
+        self._thread.join()
+
+
+async def closed_loop(url: str, requests, clients: int, duration_s: float) -> list[tuple[float, int, str]]:
+    """``clients`` senders back to back for ``duration_s``; ``requests(i)`` -> (path, body,
+    headers). -> (latency s, status, reason) per answer (status 0: no connection)."""
+    out: list[tuple[float, int, str]] = []
+    end = time.monotonic() + duration_s
+    limits = httpx.Limits(max_connections=clients, max_keepalive_connections=clients)
+    async with httpx.AsyncClient(base_url=url, timeout=60, limits=limits, trust_env=False) as client:
+
+        async def sender(c: int) -> None:
+            i = c
+            while time.monotonic() < end:
+                path, body, headers = requests(i)
+                t = time.monotonic()
+                try:
+                    r = await client.post(path, content=body, headers=headers)
+                    reason = r.json().get("reason", "") if r.status_code != 200 else ""
+                    out.append((time.monotonic() - t, r.status_code, reason))
+                except httpx.TransportError:
+                    out.append((time.monotonic() - t, 0, "no_connection"))
+                i += clients
+
+        await asyncio.gather(*(sender(c) for c in range(clients)))
+    return out
+
+
+def summary(rows: list[tuple[float, int, str]], duration_s: float) -> dict:
+    codes: dict[str, int] = {}
+    for _, status, reason in rows:
+        key = f"{status} {reason}".strip()
+        codes[key] = codes.get(key, 0) + 1
+
+    def pct(status: int) -> dict | None:
+        lat = [r[0] * 1e3 for r in rows if r[1] == status]
+        if not lat:
+            return None
+        p50, p99 = np.percentile(lat, [50, 99])
+        return {"n": len(lat), "p50_ms": float(p50), "p99_ms": float(p99), "max_ms": float(max(lat))}
+
+    ok = sum(1 for r in rows if r[1] == 200)
+    return {"codes": codes, "good_per_s": ok / duration_s, "ok": pct(200), "refused": pct(503)}
+
+
+def plan_requests(bodies: Bodies, tag: str):
+    headers = {"content-type": bodies.content_type}
+
+    def make(i: int):
+        return "/plan?model=tiny", bodies.body(i % len(bodies), f"{tag}-{i % 997}"), headers
+
+    return make
+
+
+def v2_flood_request(url: str, batch: int) -> tuple[str, bytes, dict]:
+    spec = httpx.get(f"{url}/v2/models/tiny", timeout=10, trust_env=False).json()
+    rng = np.random.default_rng(0)
+    tensors, blobs = [], []
+    for t in spec["inputs"]:
+        shape = [batch if d == -1 else d for d in t["shape"]]
+        if t["name"] == "images":
+            a = rng.integers(0, 256, shape, dtype=np.uint8)
+        elif t["name"] == "command":
+            a = np.full(shape, 2, np.int64)
+        elif t["name"] == "ego2img":
+            a = np.tile(np.eye(4, dtype=np.float32), (*shape[:-2], 1, 1))
+        else:
+            a = np.zeros(shape, DTYPES[t["datatype"]])
+        tensors.append({"name": t["name"], "shape": shape, "datatype": t["datatype"],
+                        "parameters": {"binary_data_size": a.nbytes}})  # fmt: skip
+        blobs.append(a.tobytes())
+    head = json.dumps({"inputs": tensors, "outputs": [{"name": "trajectory"}]}).encode()
+    headers = {"Inference-Header-Content-Length": str(len(head))}
+    return "/v2/models/tiny/infer", head + b"".join(blobs), headers
+
+
+def stalled_upload(url: str) -> socket.socket:
+    host, port = url.removeprefix("http://").split(":")
+    sock = socket.create_connection((host, int(port)))
+    sock.sendall(b"POST /plan HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\n"
+                 b"Content-Length: 100000\r\n\r\n0123456789")  # fmt: skip
+    return sock
+
+
+async def drain(url: str, proc, bodies: Bodies, clients: int) -> dict:
+    """SIGTERM while ``clients`` send /plan and one upload stalls; when /readyz says 503."""
+    sock = stalled_upload(url)
+    load = asyncio.create_task(closed_loop(url, plan_requests(bodies, "drain"), clients, 4.0))
+    await asyncio.sleep(2.0)
+    async with httpx.AsyncClient(base_url=url, timeout=5, trust_env=False) as probe:
+        t0 = time.monotonic()
+        os.kill(proc.pid, signal.SIGTERM)
+        not_ready_s = None
+        while time.monotonic() - t0 < 10:
+            try:
+                if (await probe.get("/readyz")).status_code == 503:
+                    not_ready_s = time.monotonic() - t0
+                    break
+            except httpx.TransportError:
+                not_ready_s = time.monotonic() - t0  # closed: not ready either
+                break
+    rows = await load
+    exit_s = None
+    while time.monotonic() - t0 < 120:
+        if proc.poll() is not None:
+            exit_s = time.monotonic() - t0
+            break
+        await asyncio.sleep(0.01)
+    sock.close()
+    return {"readyz_503_ms": None if not_ready_s is None else not_ready_s * 1e3,
+            "exit_s": exit_s, "requests": summary(rows, 4.0)["codes"]}  # fmt: skip
+
+
+def add_parser(sub) -> None:
+    o = sub.add_parser("overload", help="64 clients, a V2 flood and a SIGTERM: the hardening bars",
+                       description=__doc__)  # fmt: skip
+    o.add_argument("--clients", type=int, default=64)
+    o.add_argument("--flood", type=int, default=16, help="V2 clients sending batch-64 requests")
+    o.add_argument("--duration", type=float, default=20.0, help="seconds per measured run")
+    o.add_argument("--threads", type=int, default=2, help="ONNX Runtime threads of the service")
+    o.add_argument("--model-dir", type=Path, default=Path("artifacts"))
+    o.add_argument("--out", type=Path, default=Path("runs/overload"))
+
+
+def main(args) -> int:
+    bodies = Bodies(load_keyframes(camera_frames("val", 0)))
+    result: dict = {"clients": args.clients, "flood": args.flood, "duration_s": args.duration}
+    proc, url = launch(args.model_dir, ["tiny"], args.threads)
+    try:
+        d = args.duration
+        warm = asyncio.run(closed_loop(url, plan_requests(bodies, "warm"), 2, 3.0))
+        if not any(r[1] == 200 for r in warm):
+            raise RuntimeError(f"the warm-up got no plan: {warm[:3]}")
+        for name, clients in (("capacity", os.cpu_count() or 2), ("overload", args.clients), ("one", 1)):
+            rows = asyncio.run(closed_loop(url, plan_requests(bodies, name), clients, d))
+            result[name] = summary(rows, d) | {"clients": clients}
+            print(f"{name} ({clients} clients): {json.dumps(result[name])}", flush=True)
+        flood_req = v2_flood_request(url, 64)
+
+        async def flooded():
+            flood = closed_loop(url, lambda i: flood_req, args.flood, d)
+            plans = closed_loop(url, plan_requests(bodies, "flood"), 1, d)
+            return await asyncio.gather(plans, flood)
+
+        with Rss(proc.pid) as rss:
+            base_mb = rss.now_mb()
+            plans, v2 = asyncio.run(flooded())
+        result["v2_flood"] = {"plan": summary(plans, d), "v2": summary(v2, d)["codes"],
+                              "rss_before_mb": base_mb, "rss_peak_mb": rss.peak_mb,
+                              "request_mb": len(flood_req[1]) / 2**20}  # fmt: skip
+        result["v2_flood"]["plan_share_of_alone"] = result["v2_flood"]["plan"]["good_per_s"] / max(
+            1e-9, result["one"]["good_per_s"]
+        )
+        print(f"v2 flood: {json.dumps(result['v2_flood'])}", flush=True)
+    finally:
+        proc.terminate()
+        proc.wait(30)
+    proc, url = launch(args.model_dir, ["tiny"], args.threads, extra=["--drain_grace_s", "5"])
+    try:
+        result["drain"] = asyncio.run(drain(url, proc, bodies, 8)) | {"grace_s": 5}
+        print(f"drain: {json.dumps(result['drain'])}", flush=True)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "overload.json").write_text(json.dumps(result, indent=1))
+    print(f"wrote {args.out / 'overload.json'}")
+    return 0
