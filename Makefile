@@ -77,10 +77,13 @@ ship-%: $(STAMP)
 	$(PY) -m export --checkpoint artifacts/$*/checkpoint.pt --out artifacts/$*
 
 # The MLLM branch (issue 13) over the shipped Tiny's frozen encoder; RESUME=--resume continues a run.
-MLLM_RUN ?= $(RUNS)/mllm_tiny
+MLLM_RUN ?= $(RUNS)/mllm_tiny_ptr
+# the shipped recipe: 4,500 steps reading object tags as text, then 2,200 more with the tag pointer
 train-mllm: $(STAMP)
+	$(PY) -m model.train_mllm --init-from artifacts/tiny/checkpoint.pt --data $(DATA) --out $(RUNS)/mllm_tiny \
+		--lm-layers 4 --steps 4500 --no-tag-pointer $(RESUME)
 	$(PY) -m model.train_mllm --init-from artifacts/tiny/checkpoint.pt --data $(DATA) --out $(MLLM_RUN) \
-		--lm-layers 4 --steps 4500 $(RESUME)
+		--init-mllm $(RUNS)/mllm_tiny/checkpoint.pt --steps 2200 --lr 4e-4 $(RESUME)
 
 ship-mllm: $(STAMP)
 	$(PY) -m model.mllm.ship --checkpoint $(MLLM_RUN)/checkpoint.pt --out artifacts/mllm_tiny

@@ -28,6 +28,29 @@ def served_version(encoder: dict) -> dict:
     return {"served_version": version} if same else {}
 
 
+# a warm start takes these from the checkpoint it starts from; the flags' defaults would mislead
+FROM_CHECKPOINT = {"lm_hidden", "lm_layers", "lm_heads", "lm_ffn", "vocab_size", "lm"}
+
+
+def training_command(args: dict) -> str:
+    skip = {"resume"} | (FROM_CHECKPOINT if args.get("init_mllm") else set())
+    given = {k: v for k, v in args.items() if v not in (None, False) and k not in skip}
+    flags = (f"--{k.replace('_', '-')} {v}" for k, v in given.items())
+    return "python -m model.train_mllm " + " ".join(flags)
+
+
+def warm_start(args: dict) -> dict:
+    """The run a warm start began from (its step and command), where its checkpoint is at hand."""
+    path = args.get("init_mllm")
+    if not path or not Path(path).is_file():
+        return {}
+    import torch
+
+    state = torch.load(path, map_location="cpu", weights_only=False)
+    return {"warm_start": {"from": path, "step": state["step"], "sha256": sha256(path),
+                           "training_command": training_command(state.get("args", {}))}}  # fmt: skip
+
+
 def ship(src: Path, out: Path) -> dict:
     model, tokenizer, state = load_mllm(src)
     out.mkdir(parents=True, exist_ok=True)
@@ -38,16 +61,14 @@ def ship(src: Path, out: Path) -> dict:
     (out / "config.json").write_text(json.dumps(config, indent=1) + "\n")
     files = sorted(p.name for p in out.iterdir() if p.is_file() and p.name != "manifest.json")
     args = provenance.get("args", {})
-    command = "python -m model.train_mllm " + " ".join(
-        f"--{k.replace('_', '-')} {v}" for k, v in args.items() if v not in (None, False) and k != "resume"
-    )  # fmt: skip
     manifest = {
         "name": model.cfg.name,
         "version": f"{model.cfg.name}-step{state['step']}-{sha256(out / 'checkpoint.pt')[:8]}",
         "step": state["step"],
         "encoder": provenance.get("encoder", {}) | served_version(provenance.get("encoder", {})),
         "lm": model.cfg.lm.__dict__,
-        "training_command": command,
+        "training_command": training_command(args),
+        **warm_start(args),
         "files": {name: sha256(out / name) for name in files},
     }
     (out / "manifest.json").write_text(json.dumps(manifest, indent=1) + "\n")
