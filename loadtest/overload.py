@@ -27,6 +27,7 @@ import httpx
 import numpy as np
 
 from loadtest.frames import Bodies, camera_frames, load_keyframes
+from loadtest.observe import Samples, scrape
 from loadtest.server import launch
 
 DTYPES = {"UINT8": np.uint8, "FP32": np.float32, "INT64": np.int64}
@@ -101,6 +102,28 @@ def summary(rows: list[tuple[float, int, str]], duration_s: float) -> dict:
     return {"codes": codes, "good_per_s": ok / duration_s, "ok": pct(200), "refused": pct(503)}
 
 
+def server_durations(before: Samples, after: Samples, code: str) -> dict | None:
+    """The server's own /plan request durations of one status code over a run, from its
+    histogram's bucket deltas: count, the share within 20 ms, and the bucket holding the p99."""
+    name = "dima_request_duration_seconds_bucket"
+
+    def buckets(s: Samples) -> dict[float, float]:
+        out: dict[float, float] = {}
+        for (n, labels), v in s.items():
+            d = dict(labels)
+            if n == name and d.get("endpoint") == "/plan" and d.get("code") == code:
+                out[float(d["le"])] = out.get(float(d["le"]), 0.0) + v
+        return out
+
+    b, a = buckets(before), buckets(after)
+    delta = {le: a[le] - b.get(le, 0.0) for le in sorted(a)}
+    total = delta.get(float("inf"), 0.0)
+    if not total:
+        return None
+    p99 = next(le for le, n in delta.items() if n >= 0.99 * total)
+    return {"n": int(total), "within_20ms": delta.get(0.02, 0.0) / total, "p99_bucket_ms": p99 * 1e3}
+
+
 def plan_requests(bodies: Bodies, tag: str):
     headers = {"content-type": bodies.content_type}
 
@@ -146,6 +169,12 @@ async def drain(url: str, proc, bodies: Bodies, clients: int) -> dict:
     load = asyncio.create_task(closed_loop(url, plan_requests(bodies, "drain"), clients, 4.0))
     await asyncio.sleep(2.0)
     async with httpx.AsyncClient(base_url=url, timeout=5, trust_env=False) as probe:
+        loaded = []  # /readyz's own latency under this load, before the signal
+        for _ in range(20):
+            t = time.monotonic()
+            await probe.get("/readyz")
+            loaded.append(time.monotonic() - t)
+            await asyncio.sleep(0.02)
         t0 = time.monotonic()
         os.kill(proc.pid, signal.SIGTERM)
         not_ready_s = None
@@ -166,6 +195,7 @@ async def drain(url: str, proc, bodies: Bodies, clients: int) -> dict:
         await asyncio.sleep(0.01)
     sock.close()
     return {"readyz_503_ms": None if not_ready_s is None else not_ready_s * 1e3,
+            "readyz_before_p50_ms": float(np.median(loaded)) * 1e3, "readyz_before_max_ms": max(loaded) * 1e3,
             "exit_s": exit_s, "requests": summary(rows, 4.0)["codes"]}  # fmt: skip
 
 
@@ -190,8 +220,11 @@ def main(args) -> int:
         if not any(r[1] == 200 for r in warm):
             raise RuntimeError(f"the warm-up got no plan: {warm[:3]}")
         for name, clients in (("capacity", os.cpu_count() or 2), ("overload", args.clients), ("one", 1)):
+            before = scrape(url)
             rows = asyncio.run(closed_loop(url, plan_requests(bodies, name), clients, d))
-            result[name] = summary(rows, d) | {"clients": clients}
+            after = scrape(url)
+            server = {c: server_durations(before, after, c) for c in ("200", "503")}
+            result[name] = summary(rows, d) | {"clients": clients, "server": server}
             print(f"{name} ({clients} clients): {json.dumps(result[name])}", flush=True)
         flood_req = v2_flood_request(url, 64)
 

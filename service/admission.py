@@ -1,9 +1,11 @@
 """Admission control: how many frames a model takes in, decided before any work is done on them.
 
 Every inference path (/plan, V2 infer, later /ask) asks for its frames (a /plan one, a V2 request
-its batch) before decoding or parsing tensors. A model holds at most ``capacity`` frames in the
-system (decoding, queued or running), and takes a request only when the work already admitted,
-at the model's measured cost per frame, leaves it time to finish within its deadline. Otherwise
+its batch) before decoding or parsing tensors. A model holds at most ``capacity`` frames of each
+lane in the system (decoding, queued or running): /plan frames, and bulk frames (V2 batches, which
+the batcher serves only when no /plan frame waits). It takes a request only when the work ahead
+of it, at the model's measured cost per frame, leaves it time to finish within its deadline: for
+a /plan frame the /plan frames already in and one bulk slice; for bulk rows everything. Otherwise
 it is refused at once (503 with Retry-After) instead of queueing into a slow 504: under overload
 the refusals cost microseconds and the admitted requests still meet their deadlines.
 """
@@ -25,12 +27,15 @@ class Overloaded(Exception):
 
 
 class Admission:
-    def __init__(self, capacity: int, frame_s: float, decode_s: float = 0.0, decode_threads: int = 1):
+    def __init__(self, capacity: int, frame_s: float, decode_s: float = 0.0, decode_threads: int = 1,
+                 bulk_slice: int = 4):  # fmt: skip
         """``frame_s``: inference seconds per frame to start from (the warm-up's); ``decode_s``:
-        decode seconds per /plan frame (six images), shared by ``decode_threads`` threads."""
+        decode seconds per /plan frame (six images), shared by ``decode_threads`` threads;
+        ``bulk_slice``: the most bulk rows in one batch (what a /plan frame may wait behind)."""
         self.capacity, self.frame_s, self.decode_s = capacity, frame_s, decode_s
-        self.decode_threads = decode_threads
-        self.in_system = 0
+        self.decode_threads, self.bulk_slice = decode_threads, bulk_slice
+        self.in_system = 0  # /plan frames
+        self.bulk = 0  # V2 rows
         self._lock = threading.Lock()  # costs are measured in executor threads
 
     @property
@@ -38,31 +43,47 @@ class Admission:
         """Seconds a frame adds to the backlog (inference, plus its share of the decode pool)."""
         return self.frame_s + self.decode_s / self.decode_threads
 
-    def backlog_s(self, frames: int = 0) -> float:
-        """Estimated seconds until ``frames`` more frames would be done."""
-        return (self.in_system + frames) * self.cost_s
+    @property
+    def frames(self) -> int:
+        """Frames admitted and not yet answered, both lanes."""
+        return self.in_system + self.bulk
 
-    def admit(self, frames: int, remaining_s: float) -> None:
+    def backlog_s(self, frames: int = 0, bulk: bool = False) -> float:
+        """Estimated seconds until ``frames`` more frames of a lane would be done."""
+        if bulk:
+            return (self.frames + frames) * self.cost_s
+        slice_s = min(self.bulk, self.bulk_slice) * self.frame_s  # one bulk batch may be running
+        return (self.in_system + frames) * self.cost_s + slice_s
+
+    def admit(self, frames: int, remaining_s: float, bulk: bool = False) -> None:
         """Take ``frames`` in, or raise Overloaded. Call ``release`` when they are done."""
-        if self.in_system + frames > self.capacity:
-            raise Overloaded("queue_full", f"{self.in_system} frames in the system (capacity "
+        held = self.bulk if bulk else self.in_system
+        if held + frames > self.capacity:
+            lane = "bulk (V2) " if bulk else ""
+            raise Overloaded("queue_full", f"{held} {lane}frames in the system (capacity "
                              f"{self.capacity}); retry shortly", self._retry_after())  # fmt: skip
-        if self.in_system and self.backlog_s(frames) > HEADROOM * remaining_s:
-            est, left = self.backlog_s(frames) * 1e3, remaining_s * 1e3
+        if held and self.backlog_s(frames, bulk) > HEADROOM * remaining_s:
+            est, left = self.backlog_s(frames, bulk) * 1e3, remaining_s * 1e3
             msg = f"the backlog would take ~{est:.0f} ms, past the {left:.0f} ms left; retry shortly"
             raise Overloaded("overloaded", msg, self._retry_after())
-        self.in_system += frames
+        if bulk:
+            self.bulk += frames
+        else:
+            self.in_system += frames
 
-    def release(self, frames: int) -> None:
-        self.in_system -= frames
+    def release(self, frames: int, bulk: bool = False) -> None:
+        if bulk:
+            self.bulk -= frames
+        else:
+            self.in_system -= frames
 
     @contextmanager
-    def slot(self, frames: int, remaining_s: float):
-        self.admit(frames, remaining_s)
+    def slot(self, frames: int, remaining_s: float, bulk: bool = False):
+        self.admit(frames, remaining_s, bulk)
         try:
             yield
         finally:
-            self.release(frames)
+            self.release(frames, bulk)
 
     def observe_batch(self, frames: int, seconds: float) -> None:
         with self._lock:
@@ -73,4 +94,4 @@ class Admission:
             self.decode_s += EWMA * (seconds - self.decode_s)
 
     def _retry_after(self) -> int:
-        return max(1, math.ceil(self.backlog_s()))
+        return max(1, math.ceil(self.backlog_s(bulk=True)))

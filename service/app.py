@@ -92,7 +92,8 @@ class RequestMetrics:
 class Intake:
     """Pure ASGI middleware, before any body is read: a request without the API key (where one
     is set) gets 401; while draining (SIGTERM, ``service.server``) new work gets 503; one beyond
-    ``max_uploads`` bodies being received at once gets 503 with Retry-After, so neither an
+    ``max_uploads`` bodies being received at once, or past ``max_held_mb`` of bodies held by the
+    requests in flight (by their declared length), gets 503 with Retry-After, so neither an
     unauthenticated nor a flood of uploads holds memory. Then a body over ``limit`` bytes gets
     413, whether or not the client declared its length. The body is read up front (at most
     ``limit`` bytes held) and replayed to the app, so nothing downstream handles an oversized
@@ -100,7 +101,8 @@ class Intake:
 
     def __init__(self, app, limit: int, state: AppState, endpoints: Endpoints):
         self.app, self.limit, self.state, self.endpoints = app, limit, state, endpoints
-        self.uploading = 0  # bodies being received now (the event loop's own counter: no lock)
+        self.uploading = 0  # bodies being received now (the event loop's own counters: no lock)
+        self.held, self.max_held = 0, int(state.settings.max_held_mb * 2**20)  # bytes of bodies in flight
 
     async def __call__(self, scope, receive, send):
         if scope["type"] != "http":
@@ -116,11 +118,19 @@ class Intake:
         if self.state.draining:
             return await self._answer(scope, send, ApiError(503, "draining", "the service is shutting down",
                                                             {"Retry-After": "1"}))  # fmt: skip
+        declared = headers.get(b"content-length", b"")
+        size = int(declared) if declared.isdigit() and len(declared) < 16 else self.limit  # unsaid: the most
+        if self.held + min(size, self.limit) > self.max_held:
+            busy = ApiError(503, "busy", f"{self.held / 2**20:.0f} MiB of request bodies held; retry shortly",
+                            {"Retry-After": "1"})  # fmt: skip
+            return await self._answer(scope, send, busy)
         self.state.active += 1
-        try:  # counted until answered: the drain waits for it
+        self.held += min(size, self.limit)
+        try:  # counted until answered: the drain waits for it, and its body is held till then
             await self._take(scope, receive, send, headers)
         finally:
             self.state.active -= 1
+            self.held -= min(size, self.limit)
 
     async def _take(self, scope, receive, send, headers: dict) -> None:
         if self.uploading >= self.state.settings.max_uploads:

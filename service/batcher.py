@@ -2,10 +2,12 @@
 
 A job is a feed of graph inputs with N rows (one row a frame): a /plan frame is one row, a KServe
 V2 request as many as its batch. A batch takes up to ``max_batch`` rows, one row per waiting job
-in turn (round robin), so a one-frame /plan never waits behind the whole of a 64-frame V2 request,
-and a large job is served in slices across batches. The first job of a batch waits at most
-``max_delay_s`` for company; with 0, the default, a batch takes what is queued: an idle service
-adds no wait, and under load the jobs that arrived while the previous batch ran make the next.
+in turn (round robin), so a large job is served in slices across batches. Bulk jobs (V2 batches)
+yield to the others: a batch holds bulk rows only when no /plan frame waits, and at most half of
+``max_batch`` of them, so a /plan frame waits for at most one small bulk slice in flight. The
+first job of a batch waits at most ``max_delay_s`` for company; with 0, the default, a batch
+takes what is queued: an idle service adds no wait, and under load the jobs that arrived while
+the previous batch ran make the next.
 The batch runs in the inference executor (never on the event loop) while the next one gathers.
 
 Jobs come in through admission (``service.admission``), which bounds the frames in the system;
@@ -51,6 +53,7 @@ class _Job:
     parts: list[Feed] = field(default_factory=list)  # outputs of the rows run so far, in order
     started: float | None = None
     inference_s: float = 0.0
+    bulk: bool = False
 
 
 def rows_of(feed: Feed) -> int:
@@ -92,10 +95,11 @@ class MicroBatcher:
         """Rows waiting for a batch."""
         return sum(j.rows - j.taken for j in self._jobs)
 
-    async def submit(self, feed: Feed, timeout_s: float) -> tuple[Feed, BatchInfo]:
+    async def submit(self, feed: Feed, timeout_s: float, bulk: bool = False) -> tuple[Feed, BatchInfo]:
         """Queue a feed; its outputs (rows in order) and how it was served. Raises DeadlineExceeded."""
         now = time.monotonic()
-        job = _Job(feed, rows_of(feed), now + timeout_s, now, asyncio.get_running_loop().create_future())
+        loop = asyncio.get_running_loop()
+        job = _Job(feed, rows_of(feed), now + timeout_s, now, loop.create_future(), bulk=bulk)
         self._jobs.append(job)
         self._arrived.set()
         try:
@@ -105,17 +109,20 @@ class MicroBatcher:
             raise DeadlineExceeded from None
 
     def _take(self) -> list[tuple[_Job, int, int]]:
-        """Up to ``max_batch`` rows, one per waiting job in turn: (job, first row, end row)."""
+        """Rows for the next batch, one per waiting job in turn, /plan frames before bulk rows:
+        (job, first row, end row)."""
         now = time.monotonic()
         for j in list(self._jobs):
             if j.future.done() or j.deadline <= now:  # its client gave up, or it is too late
                 self._jobs.remove(j)
                 if not j.future.done():
                     j.future.set_exception(DeadlineExceeded())
+        urgent = [j for j in self._jobs if not j.bulk]
+        pool = urgent or list(self._jobs)
+        budget = self.max_batch if urgent else max(1, self.max_batch // 2)
         counts: dict[_Job, int] = {}
-        budget = self.max_batch
-        while budget and any(j.rows - j.taken - counts.get(j, 0) for j in self._jobs):
-            for j in self._jobs:
+        while budget and any(j.rows - j.taken - counts.get(j, 0) for j in pool):
+            for j in pool:
                 if budget and j.rows - j.taken - counts.get(j, 0) > 0:
                     counts[j] = counts.get(j, 0) + 1
                     budget -= 1
@@ -125,11 +132,9 @@ class MicroBatcher:
             j.taken += k
             if j.started is None:
                 j.started = now
-        finished = [j for j in self._jobs if j.taken == j.rows]
-        for j in finished:
             self._jobs.remove(j)
-        if self._jobs and pieces:  # the next batch starts after the last job served
-            self._jobs.rotate(-1)
+            if j.taken < j.rows:  # served jobs go to the back: round robin across batches
+                self._jobs.append(j)
         return pieces
 
     async def _gather(self) -> None:

@@ -1,4 +1,5 @@
-"""Dependencies of the routers, as ``Annotated`` aliases."""
+"""Dependencies of the routers, as ``Annotated`` aliases. All async: FastAPI runs a sync one in a
+worker thread, a hop each request would pay under load."""
 
 from __future__ import annotations
 
@@ -10,11 +11,11 @@ from fastapi import Depends, Request
 from service.state import ApiError, AppState
 
 
-def get_state(request: Request) -> AppState:
+async def get_state(request: Request) -> AppState:
     return request.app.state.dima
 
 
-def require_ready(state: Annotated[AppState, Depends(get_state)]) -> AppState:
+async def require_ready(state: Annotated[AppState, Depends(get_state)]) -> AppState:
     if state.draining:
         raise ApiError(503, "draining", "the service is shutting down", headers={"Retry-After": "1"})
     if not state.ready:
@@ -33,7 +34,7 @@ def key_error(authorization: str, key: str) -> ApiError | None:
     return None
 
 
-def require_key(request: Request, state: Annotated[AppState, Depends(get_state)]) -> None:
+async def require_key(request: Request, state: Annotated[AppState, Depends(get_state)]) -> None:
     """Bearer API key, when the settings set one."""
     key = state.settings.api_key
     if key is not None and (

@@ -7,6 +7,7 @@ import asyncio
 import functools
 import math
 import time
+from contextlib import contextmanager
 
 import numpy as np
 
@@ -95,12 +96,33 @@ def refused(model_name: str, err: Overloaded) -> ApiError:
                     headers={"Retry-After": str(err.retry_after_s)})  # fmt: skip
 
 
+@contextmanager
+def admitted(state: AppState, model_name: str, t0: float):
+    """One /plan frame admitted for the block (see ``service.admission``), or 503 at once: the
+    caller enters it before parsing the body, so a refusal costs no parse and no decode."""
+    admission = state.admission[model_name]
+    try:
+        admission.admit(1, remaining_s(state, t0))
+    except Overloaded as err:
+        raise refused(model_name, err) from None
+    try:
+        yield
+    finally:
+        admission.release(1)
+
+
 def remaining_s(state: AppState, t0: float) -> float:
     return state.settings.deadline_ms / 1e3 - (time.perf_counter() - t0)
 
 
 def _deadline(state: AppState) -> ApiError:
     return ApiError(504, "deadline", f"no plan within {state.settings.deadline_ms:g} ms")
+
+
+def _timed_decode(*args) -> tuple[np.ndarray, np.ndarray, float]:
+    t = time.perf_counter()
+    images, ego2img = decode_frames(*args)
+    return images, ego2img, time.perf_counter() - t
 
 
 async def _decode_and_run(
@@ -115,12 +137,12 @@ async def _decode_and_run(
     budget, left = state.settings.decode_budget_ms / 1e3, remaining_s(state, t0)
     # one pool task per request, not per camera: splitting the six cameras measured no faster
     # (PNG 7.0 ms either way) and costs six executor round trips on the hot path
-    images, ego2img = await loop.run_in_executor(
-        state.decoding, decode_frames, model, frames, meta, state.decode_rate, budget, left
+    images, ego2img, work_s = await loop.run_in_executor(
+        state.decoding, _timed_decode, model, frames, meta, state.decode_rate, budget, left
     )
-    decode_s = time.perf_counter() - td
+    decode_s = time.perf_counter() - td  # with the wait for a decode thread
     state.metrics.decode.labels(model_name).observe(decode_s)
-    state.admission[model_name].observe_decode(decode_s)
+    state.admission[model_name].observe_decode(work_s)  # the cost itself: the wait is the backlog
 
     prev, why = None, "no_stream" if not meta.stream_id else "not_temporal"
     if meta.stream_id and model.temporal:
@@ -149,15 +171,7 @@ async def plan(
         raise ApiError(
             422, "missing_ego_status", f"model {model_name} plans from the ego status: send ego_status"
         )
-    admission = state.admission[model_name]
-    try:  # before any work: a refusal costs microseconds, not a decode
-        admission.admit(1, state.settings.deadline_ms / 1e3 - (time.perf_counter() - t0))
-    except Overloaded as err:
-        raise refused(model_name, err) from None
-    try:
-        out, info, decode_s, prev, why = await _decode_and_run(state, model_name, meta, frames, t0)
-    finally:
-        admission.release(1)
+    out, info, decode_s, prev, why = await _decode_and_run(state, model_name, meta, frames, t0)
     state.metrics.queue.labels(model_name, "vision").observe(info.queue_s)
     state.metrics.inference.labels(model_name, "vision").observe(info.inference_s)
     state.metrics.planned(model_name, "vision")

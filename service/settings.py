@@ -38,6 +38,9 @@ class Settings(BaseSettings):
         500.0, gt=0, description="a frame whose headers declare more pixels than decode in this long gets 422"
     )
     max_body_mb: float = Field(32.0, gt=0, description="larger request bodies get 413")
+    max_held_mb: float = Field(
+        256.0, gt=0, description="request bodies held at once by requests in flight; beyond, 503 busy"
+    )
     max_uploads: int = Field(32, ge=1, le=10_000, description="request bodies received at once; more get 503")
     api_key: SecretStr | None = Field(None, description="bearer key for all but health, metrics")
     max_streams: int = Field(1024, ge=0, description="stream states kept (LRU)")

@@ -74,7 +74,8 @@ class AppState:
             t = time.perf_counter()
             await loop.run_in_executor(self.inference, model.warmup, s.warmup_runs)
             frame_s = (time.perf_counter() - t) / max(1, s.warmup_runs) if s.warmup_runs else 0.05
-            self.admission[name] = Admission(s.queue_size, frame_s, decode_threads=s.decode_threads)
+            self.admission[name] = Admission(s.queue_size, frame_s, decode_threads=s.decode_threads,
+                                             bulk_slice=max(1, s.max_batch // 2))  # fmt: skip
             batcher = MicroBatcher(model.run_feed, self.inference, s.max_batch, s.max_batch_delay_ms / 1e3,
                                    on_batch=self._batch_observer(name))  # fmt: skip
             batcher.start()
@@ -88,7 +89,7 @@ class AppState:
             self.metrics.ready.set(0.0)
 
     def _queue_depths(self) -> dict[str, int]:
-        return {name: a.in_system for name, a in self.admission.items()}
+        return {name: a.frames for name, a in self.admission.items()}
 
     def _batch_observer(self, name: str):
         def observe(size: int, seconds: float) -> None:  # in the event loop, after each batch

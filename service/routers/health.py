@@ -8,13 +8,15 @@ from service.deps import StateDep
 router = APIRouter(tags=["health"])
 
 
+# async: answered on the event loop, not queued for a worker thread behind the load (a drain's
+# 503 must show within milliseconds)
 @router.get("/healthz", summary="the process is up")
-def healthz() -> dict:
+async def healthz() -> dict:
     return {"status": "ok"}
 
 
 @router.get("/readyz", summary="models loaded and warmed")
-def readyz(state: StateDep, response: Response) -> dict:
+async def readyz(state: StateDep, response: Response) -> dict:
     if not state.ready:
         response.status_code = 503
     body = {"ready": state.ready, "models": sorted(state.models)}

@@ -15,7 +15,7 @@ from starlette.datastructures import UploadFile
 
 from service.deps import AuthDep, ReadyDep
 from service.openapi import PLAN_BODY, errors
-from service.planning import INCLUDES, check_cameras, plan
+from service.planning import INCLUDES, admitted, check_cameras, plan
 from service.schemas import PlanJSON, PlanMeta, PlanResponse
 from service.state import ApiError
 
@@ -90,9 +90,11 @@ async def post_plan(
         raise ApiError(422, "bad_include", f"include takes {', '.join(INCLUDES)}; got {include!r}")
     ctype = request.headers.get("content-type", "")
     if ctype.startswith("multipart/form-data"):
-        meta, frames = await _read_multipart(request)
+        read = _read_multipart
     elif ctype.startswith("application/json"):
-        meta, frames = await _read_json(request)
+        read = _read_json
     else:
         raise ApiError(415, "content_type", "send multipart/form-data (a part per camera + meta) or JSON")
-    return await plan(state, name, meta, frames, extras, t0)
+    with admitted(state, name, t0):
+        meta, frames = await read(request)
+        return await plan(state, name, meta, frames, extras, t0)

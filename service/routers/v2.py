@@ -31,12 +31,12 @@ def _model(state: AppState, name: str):
 
 
 @router.get("/health/live")
-def live() -> dict:
+async def live() -> dict:
     return {"live": True}
 
 
 @router.get("/health/ready")
-def ready(state: StateDep, response: Response) -> dict:
+async def ready(state: StateDep, response: Response) -> dict:
     response.status_code = 200 if state.ready else 503
     return {"ready": state.ready}
 
@@ -114,15 +114,15 @@ async def infer(name: str, request: Request, state: ReadyDep) -> Response:
         raise ApiError(400, "bad_tensor", f"batch {batch} is over the {admission.capacity} frames model "
                        f"{name} admits at once; split it")  # fmt: skip
     try:
-        admission.admit(batch, remaining_s(state, t0))
+        admission.admit(batch, remaining_s(state, t0), bulk=True)
     except Overloaded as err:
         raise refused(name, err) from None
     try:
-        out, info = await state.batchers[name].submit(feed, remaining_s(state, t0))
+        out, info = await state.batchers[name].submit(feed, remaining_s(state, t0), bulk=True)
     except DeadlineExceeded:
         raise ApiError(504, "deadline", f"no answer within {state.settings.deadline_ms:g} ms") from None
     finally:
-        admission.release(batch)
+        admission.release(batch, bulk=True)
     state.stats[name].ok(time.perf_counter() - t0, info.queue_s, info.inference_s, batch)
     state.metrics.planned(name, "vision", batch)
     head = {"model_name": name, "model_version": model.version, "id": req.id}

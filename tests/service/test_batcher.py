@@ -116,3 +116,29 @@ def test_a_failing_batch_fails_its_jobs_and_the_batcher_keeps_serving():
         return ok[0]["out"].tolist()
 
     assert _run(main()) == [3.0]
+
+
+def test_plan_rows_go_before_bulk_rows_and_bulk_comes_in_small_slices():
+    calls, started, gate = [], threading.Event(), threading.Event()
+
+    def run(f):
+        started.set()
+        gate.wait(5)
+        return times_ten(calls)(f)
+
+    async def main():
+        b = MicroBatcher(run, ThreadPoolExecutor(1), max_batch=8)
+        b.start()
+        bulk = asyncio.ensure_future(b.submit(feed(range(100, 124)), timeout_s=5, bulk=True))  # 24 rows
+        while not started.is_set():
+            await asyncio.sleep(0.001)
+        plans = [asyncio.ensure_future(b.submit(feed([i]), timeout_s=5)) for i in range(3)]
+        await asyncio.sleep(0.01)
+        gate.set()
+        await asyncio.gather(bulk, *plans)
+        await b.stop()
+
+    _run(main())
+    assert calls[0] == [100.0, 101.0, 102.0, 103.0]  # a bulk slice is half a batch
+    assert sorted(calls[1]) == [0.0, 1.0, 2.0]  # the plans, together, before any more bulk rows
+    assert all(len(c) <= 4 for c in calls[2:]) and sum(len(c) for c in calls) == 27

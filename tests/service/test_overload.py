@@ -31,7 +31,7 @@ def small_pngs(frame: dict[str, bytes]) -> dict[str, bytes]:
     return out
 
 
-def binary_infer(url: str, batch: int) -> int:
+def binary_infer(url: str, batch: int) -> httpx.Response:
     """A KServe V2 request in the binary extension: it holds an inference thread for a while."""
     tensors = _inputs(batch)
     arrays = [np.asarray(t["data"], {"UINT8": np.uint8, "FP32": np.float32, "INT64": np.int64}[t["datatype"]])
@@ -43,7 +43,7 @@ def binary_infer(url: str, batch: int) -> int:
     body = head + b"".join(a.tobytes() for a in arrays)
     r = httpx.post(f"{url}/v2/models/tiny/infer", content=body, timeout=60,
                    headers={"Inference-Header-Content-Length": str(len(head))})  # fmt: skip
-    return r.status_code
+    return r
 
 
 def gauge(url: str, series: str) -> float:
@@ -53,34 +53,32 @@ def gauge(url: str, series: str) -> float:
     return 0.0
 
 
-def test_a_full_model_answers_503_at_once_and_the_service_recovers(model_repo, scene_jpegs):
+def test_a_full_lane_answers_503_at_once_and_plans_go_before_bulk_rows(model_repo, scene_jpegs):
     settings = Settings(model_dir=model_repo, models=["tiny"], ort_threads=1, max_batch=1, queue_size=64,
                         deadline_ms=60_000, warmup_runs=0)  # fmt: skip
     frame = small_pngs(scene_jpegs[0])
     with Server(settings) as s, concurrent.futures.ThreadPoolExecutor(12) as pool:
-        # a raw-tensor batch of 63 frames fills all but one of the model's 64, so of the /plan
-        # requests sent meanwhile at most one is admitted at a time and the rest are refused
-        hogs = [pool.submit(binary_infer, s.url, 63)]
+        # a raw-tensor batch of 63 frames fills all but one of the bulk lane's 64
+        hog = pool.submit(binary_infer, s.url, 63)
         deadline = time.monotonic() + 30
         while gauge(s.url, 'dima_queue_depth{model="tiny"}') < 63 and time.monotonic() < deadline:
             time.sleep(0.002)
+        full = binary_infer(s.url, 2)
+        assert full.status_code == 503 and full.json()["reason"] == "queue_full", full.text
+        assert int(full.headers["Retry-After"]) >= 1 and "63 bulk (V2) frames" in full.json()["error"]
 
         def plan():
             files = [(c, (f"{c}.png", frame[c], "image/png")) for c in CAMERAS]
             files.append(("meta", ("meta.json", json.dumps(META), "application/json")))
             return httpx.post(f"{s.url}/plan", files=files, timeout=60)
 
-        answers = list(pool.map(lambda _: plan(), range(8)))
-        assert [h.result() for h in hogs] == [200]
-        codes = sorted(r.status_code for r in answers)
-        assert set(codes) <= {200, 503} and 503 in codes, codes
-        full = next(r for r in answers if r.status_code == 503)
-        assert int(full.headers["Retry-After"]) >= 1 and full.json()["reason"] == "queue_full"
-        assert "63 frames in the system" in full.json()["detail"] or "64 frames" in full.json()["detail"]
-        assert binary_infer(s.url, 65) == 400  # more frames than the model ever admits: split it
-        assert plan().status_code == 200  # it keeps serving once the queue drains
+        # /plan has its own lane and goes before bulk rows: answered while the hog is still running
+        answers = list(pool.map(lambda _: plan(), range(4)))
+        assert [r.status_code for r in answers] == [200] * 4
+        assert hog.result().status_code == 200
+        assert binary_infer(s.url, 65).status_code == 400  # more frames than a lane ever admits: split it
         failures = httpx.get(f"{s.url}/metrics").text
-        assert 'dima_request_failures_total{endpoint="/plan",reason="queue_full"}' in failures
+        assert '{endpoint="/v2/models/{name}/infer",reason="queue_full"}' in failures
 
 
 def test_a_request_past_its_deadline_gets_504(model_repo, scene_jpegs):
