@@ -18,6 +18,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.routing import compile_path
 
 from service.deps import key_error
+from service.gate import at_the_door
 from service.openapi import name_models
 from service.routers import health, models, plan, v2
 from service.settings import Settings
@@ -92,9 +93,10 @@ class RequestMetrics:
 class Intake:
     """Pure ASGI middleware, before any body is read: a request without the API key (where one
     is set) gets 401; while draining (SIGTERM, ``service.server``) new work gets 503; one beyond
-    ``max_uploads`` bodies being received at once, or past ``max_held_mb`` of bodies held by the
-    requests in flight (by their declared length), gets 503 with Retry-After, so neither an
-    unauthenticated nor a flood of uploads holds memory. Then a body over ``limit`` bytes gets
+    ``max_uploads`` bodies being received at once, or past ``max_held_mb`` of one endpoint's
+    bodies held by the requests in flight (by their declared length), gets 503 with Retry-After,
+    so neither an unauthenticated nor a flood of uploads holds memory; and admission is decided
+    at the door where the path says enough (``service.gate``). Then a body over ``limit`` bytes gets
     413, whether or not the client declared its length. The body is read up front (at most
     ``limit`` bytes held) and replayed to the app, so nothing downstream handles an oversized
     stream. Work requests are counted (``state.active``) until answered, for the drain."""
@@ -102,7 +104,8 @@ class Intake:
     def __init__(self, app, limit: int, state: AppState, endpoints: Endpoints):
         self.app, self.limit, self.state, self.endpoints = app, limit, state, endpoints
         self.uploading = 0  # bodies being received now (the event loop's own counters: no lock)
-        self.held, self.max_held = 0, int(state.settings.max_held_mb * 2**20)  # bytes of bodies in flight
+        self.held: dict[str, int] = {}  # bytes of bodies in flight, by endpoint (declared lengths)
+        self.max_held = int(state.settings.max_held_mb * 2**20)
 
     async def __call__(self, scope, receive, send):
         if scope["type"] != "http":
@@ -118,19 +121,25 @@ class Intake:
         if self.state.draining:
             return await self._answer(scope, send, ApiError(503, "draining", "the service is shutting down",
                                                             {"Retry-After": "1"}))  # fmt: skip
+        template = self.endpoints(scope["path"])
         declared = headers.get(b"content-length", b"")
-        size = int(declared) if declared.isdigit() and len(declared) < 16 else self.limit  # unsaid: the most
-        if self.held + min(size, self.limit) > self.max_held:
-            busy = ApiError(503, "busy", f"{self.held / 2**20:.0f} MiB of request bodies held; retry shortly",
+        size = min(int(declared) if declared.isdigit() and len(declared) < 16 else self.limit, self.limit)
+        held = self.held.get(template, 0)  # per endpoint: a flood of V2 bodies leaves /plan its share
+        if held + size > self.max_held:
+            busy = ApiError(503, "busy", f"{held / 2**20:.0f} MiB of {template} bodies held; retry shortly",
                             {"Retry-After": "1"})  # fmt: skip
             return await self._answer(scope, send, busy)
+        refusal, release = at_the_door(self.state, template, scope)
+        if refusal is not None:
+            return await self._answer(scope, send, refusal)
         self.state.active += 1
-        self.held += min(size, self.limit)
+        self.held[template] = held + size
         try:  # counted until answered: the drain waits for it, and its body is held till then
             await self._take(scope, receive, send, headers)
         finally:
             self.state.active -= 1
-            self.held -= min(size, self.limit)
+            self.held[template] -= size
+            release()
 
     async def _take(self, scope, receive, send, headers: dict) -> None:
         if self.uploading >= self.state.settings.max_uploads:

@@ -7,14 +7,12 @@ import asyncio
 import functools
 import math
 import time
-from contextlib import contextmanager
 
 import numpy as np
 
 from model.postprocess import decode_agents, decode_map
 from model.world.camera import CAMERAS, CameraRig
 from model.world.classes import AGENT_CLASSES, MAP_CLASSES
-from service.admission import Overloaded
 from service.batcher import DeadlineExceeded
 from service.decode import DecodeRate, FrameError, Opened, scale_ego2img
 from service.models import PlanInput, ServedModel
@@ -89,26 +87,6 @@ def decode_frames(
     src_hw = sizes[0]
     e2i = np.asarray(meta.ego2img, np.float32) if meta.ego2img is not None else rig_ego2img(*src_hw)
     return np.stack(images), scale_ego2img(e2i, src_hw, model.image_size)
-
-
-def refused(model_name: str, err: Overloaded) -> ApiError:
-    return ApiError(503, err.reason, f"model {model_name}: {err.message}",
-                    headers={"Retry-After": str(err.retry_after_s)})  # fmt: skip
-
-
-@contextmanager
-def admitted(state: AppState, model_name: str, t0: float):
-    """One /plan frame admitted for the block (see ``service.admission``), or 503 at once: the
-    caller enters it before parsing the body, so a refusal costs no parse and no decode."""
-    admission = state.admission[model_name]
-    try:
-        admission.admit(1, remaining_s(state, t0))
-    except Overloaded as err:
-        raise refused(model_name, err) from None
-    try:
-        yield
-    finally:
-        admission.release(1)
 
 
 def remaining_s(state: AppState, t0: float) -> float:

@@ -18,6 +18,7 @@ import uvicorn
 from service.state import AppState
 
 log = logging.getLogger("dima.service")
+SHUTDOWN_S = 1.0  # of the grace, kept for uvicorn's own shutdown and the exit (measured about 0.7 s)
 
 
 class DrainingServer(uvicorn.Server):
@@ -41,7 +42,7 @@ class DrainingServer(uvicorn.Server):
         self._drain = self._loop.create_task(self._wait_then_exit())
 
     async def _wait_then_exit(self) -> None:
-        end = time.monotonic() + self.grace_s
+        end = time.monotonic() + max(0.1, self.grace_s - SHUTDOWN_S)
         log.info("draining: %d request(s) in flight, at most %.1f s", self.state.active, self.grace_s)
         while self.state.active and time.monotonic() < end:
             await asyncio.sleep(0.01)

@@ -15,7 +15,7 @@ from starlette.datastructures import UploadFile
 
 from service.deps import AuthDep, ReadyDep
 from service.openapi import PLAN_BODY, errors
-from service.planning import INCLUDES, admitted, check_cameras, plan
+from service.planning import INCLUDES, check_cameras, plan
 from service.schemas import PlanJSON, PlanMeta, PlanResponse
 from service.state import ApiError
 
@@ -77,7 +77,7 @@ async def post_plan(
     mode: Annotated[Literal["vision", "dual"], Query(description="vision: the planner alone")] = "vision",
     include: Annotated[str, Query(description="comma-separated extras: agents, map")] = "",
 ) -> PlanResponse:
-    t0 = time.perf_counter()
+    t0 = getattr(request.state, "t0", None) or time.perf_counter()  # arrival, set at the door
     name = model or state.settings.default_model
     request.state.model, request.state.mode = name, mode
     if name not in state.models:
@@ -95,6 +95,6 @@ async def post_plan(
         read = _read_json
     else:
         raise ApiError(415, "content_type", "send multipart/form-data (a part per camera + meta) or JSON")
-    with admitted(state, name, t0):
-        meta, frames = await read(request)
-        return await plan(state, name, meta, frames, extras, t0)
+    # admitted at the door (``service.gate``), before the body arrived
+    meta, frames = await read(request)
+    return await plan(state, name, meta, frames, extras, t0)

@@ -14,8 +14,9 @@ from fastapi import APIRouter, Request, Response
 from service.admission import Overloaded
 from service.batcher import DeadlineExceeded, rows_of
 from service.deps import AuthDep, ReadyDep, StateDep
+from service.gate import refused
 from service.openapi import V2_INFER_BODY, errors
-from service.planning import refused, remaining_s
+from service.planning import remaining_s
 from service.state import ApiError, AppState
 from service.tensors import DTYPES, HEADER, encode_response, infer_inputs
 
@@ -100,7 +101,7 @@ def model_ready(name: str, state: StateDep, response: Response) -> dict:
 @router.post("/models/{name}/infer", dependencies=[AuthDep], openapi_extra=V2_INFER_BODY,
              responses=errors(400, 401, 404, 413, 503, 504, v2=True))  # fmt: skip
 async def infer(name: str, request: Request, state: ReadyDep) -> Response:
-    t0 = time.perf_counter()
+    t0 = getattr(request.state, "t0", None) or time.perf_counter()  # arrival, set at the door
     model = _model(state, name)
     request.state.model = name
     body, loop = await request.body(), asyncio.get_running_loop()

@@ -38,8 +38,9 @@ def test_sigterm_drains_in_flight_work_and_exits_within_the_grace(model_repo):
                 time.sleep(0.1)
         stalled = _stalled_upload(url, "/plan", 50_000)  # never finishes its body
         with concurrent.futures.ThreadPoolExecutor(1) as pool:
-            hog = pool.submit(binary_infer, url, 16)  # 16 one-frame batches: in flight a while
-            while gauge(url, 'dima_queue_depth{model="tiny"}') < 1 and time.monotonic() < deadline:
+            # 16 one-frame batches, in flight a while (the depth counts the stalled upload too)
+            hog = pool.submit(binary_infer, url, 16)
+            while gauge(url, 'dima_queue_depth{model="tiny"}') < 17 and time.monotonic() < deadline:
                 time.sleep(0.002)
             proc.send_signal(signal.SIGTERM)
             t0 = time.monotonic()

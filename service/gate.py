@@ -1,0 +1,55 @@
+"""Admission at the door: what the intake middleware (``service.app.Intake``) decides from a
+request's path and query alone, before its body is received.
+
+A /plan request is one frame of a known model: it is admitted here (``service.admission``) and
+holds its frame until answered, so a refusal costs neither the upload nor a parse. A V2 infer
+request's batch is known only from its body: it is refused here if its model's bulk lane has no
+room for even one row, and admitted for its real batch after parsing.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from urllib.parse import parse_qs
+
+from service.admission import Overloaded
+from service.state import ApiError, AppState
+
+PLAN, V2_INFER = "/plan", "/v2/models/{name}/infer"
+
+
+def refused(model_name: str, err: Overloaded) -> ApiError:
+    return ApiError(503, err.reason, f"model {model_name}: {err.message}",
+                    headers={"Retry-After": str(err.retry_after_s)})  # fmt: skip
+
+
+def at_the_door(state: AppState, template: str, scope: dict) -> tuple[ApiError | None, Callable[[], None]]:
+    """(a refusal, or None; what to call when the request is answered). Records the arrival time
+    in ``scope["state"]["t0"]`` (the deadline counts from there) and, for /plan, the admitted model."""
+    named = scope.setdefault("state", {})
+    named["t0"] = time.perf_counter()
+    deadline_s = state.settings.deadline_ms / 1e3
+    if template == PLAN:
+        query = parse_qs(scope.get("query_string", b"").decode("latin-1"))
+        name = (query.get("model") or [state.settings.default_model])[0]
+        if name not in state.admission:
+            return None, _nothing  # the router answers 404
+        try:
+            state.admission[name].admit(1, deadline_s)
+        except Overloaded as err:
+            return refused(name, err), _nothing
+        named["admitted"] = name
+        return None, lambda: state.admission[name].release(1)
+    if template == V2_INFER:
+        name = scope["path"].split("/")[3]
+        admission = state.admission.get(name)
+        if admission is not None and admission.bulk >= admission.capacity:
+            err = Overloaded("queue_full", f"{admission.bulk} bulk (V2) frames in the system (capacity "
+                             f"{admission.capacity}); retry shortly", 1)  # fmt: skip
+            return refused(name, err), _nothing
+    return None, _nothing
+
+
+def _nothing() -> None:
+    return None
