@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import multiprocessing
 import os
 import signal
 import socket
@@ -155,6 +156,13 @@ def v2_flood_request(url: str, batch: int) -> tuple[str, bytes, dict]:
     return "/v2/models/tiny/infer", head + b"".join(blobs), headers
 
 
+def flood_process(url: str, clients: int, duration_s: float, out) -> None:
+    """``clients`` senders of batch-64 binary V2 requests, back to back (in a process of its own)."""
+    req = v2_flood_request(url, 64)
+    rows = asyncio.run(closed_loop(url, lambda i: req, clients, duration_s))
+    out.put({"codes": summary(rows, duration_s)["codes"], "request_mb": len(req[1]) / 2**20})
+
+
 def stalled_upload(url: str) -> socket.socket:
     host, port = url.removeprefix("http://").split(":")
     sock = socket.create_connection((host, int(port)))
@@ -208,6 +216,8 @@ def add_parser(sub) -> None:
     o.add_argument("--threads", type=int, default=2, help="ONNX Runtime threads of the service")
     o.add_argument("--model-dir", type=Path, default=Path("artifacts"))
     o.add_argument("--out", type=Path, default=Path("runs/overload"))
+    o.add_argument("--parts", type=lambda t: set(t.split(",")), default={"overload", "flood", "drain"},
+                   help="comma-separated: overload (with the capacity run), flood, drain")  # fmt: skip
 
 
 def main(args) -> int:
@@ -219,33 +229,38 @@ def main(args) -> int:
         warm = asyncio.run(closed_loop(url, plan_requests(bodies, "warm"), 2, 3.0))
         if not any(r[1] == 200 for r in warm):
             raise RuntimeError(f"the warm-up got no plan: {warm[:3]}")
-        for name, clients in (("capacity", os.cpu_count() or 2), ("overload", args.clients), ("one", 1)):
+        runs = (("capacity", os.cpu_count() or 2), ("overload", args.clients), ("one", 1))
+        for name, clients in (r for r in runs if r[0] == "one" or "overload" in args.parts):
             before = scrape(url)
             rows = asyncio.run(closed_loop(url, plan_requests(bodies, name), clients, d))
             after = scrape(url)
             server = {c: server_durations(before, after, c) for c in ("200", "503")}
             result[name] = summary(rows, d) | {"clients": clients, "server": server}
             print(f"{name} ({clients} clients): {json.dumps(result[name])}", flush=True)
-        flood_req = v2_flood_request(url, 64)
-
-        async def flooded():
-            flood = closed_loop(url, lambda i: flood_req, args.flood, d)
-            plans = closed_loop(url, plan_requests(bodies, "flood"), 1, d)
-            return await asyncio.gather(plans, flood)
-
-        with Rss(proc.pid) as rss:
-            base_mb = rss.now_mb()
-            plans, v2 = asyncio.run(flooded())
-        result["v2_flood"] = {"plan": summary(plans, d), "v2": summary(v2, d)["codes"],
-                              "rss_before_mb": base_mb, "rss_peak_mb": rss.peak_mb,
-                              "request_mb": len(flood_req[1]) / 2**20}  # fmt: skip
-        result["v2_flood"]["plan_share_of_alone"] = result["v2_flood"]["plan"]["good_per_s"] / max(
-            1e-9, result["one"]["good_per_s"]
-        )
-        print(f"v2 flood: {json.dumps(result['v2_flood'])}", flush=True)
+        if "flood" in args.parts:
+            # the flood runs in its own process: sharing the plan client's event loop, its 23 MB
+            # uploads would delay the plan client's own requests and read as a slow server
+            ctx = multiprocessing.get_context("spawn")
+            codes = ctx.Queue()
+            flood = ctx.Process(target=flood_process, args=(url, args.flood, d + 2, codes))
+            with Rss(proc.pid) as rss:
+                base_mb = rss.now_mb()
+                flood.start()
+                time.sleep(2)  # the flood under way (and its request built) before the plans start
+                plans = asyncio.run(closed_loop(url, plan_requests(bodies, "flood"), 1, d))
+                v2 = codes.get(timeout=120)
+                flood.join(30)
+            result["v2_flood"] = {"plan": summary(plans, d), "v2": v2["codes"], "rss_before_mb": base_mb,
+                                  "rss_peak_mb": rss.peak_mb, "request_mb": v2["request_mb"]}  # fmt: skip
+            result["v2_flood"]["plan_share_of_alone"] = result["v2_flood"]["plan"]["good_per_s"] / max(
+                1e-9, result["one"]["good_per_s"]
+            )
+            print(f"v2 flood: {json.dumps(result['v2_flood'])}", flush=True)
     finally:
         proc.terminate()
         proc.wait(30)
+    if "drain" not in args.parts:
+        return _write(args, result)
     proc, url = launch(args.model_dir, ["tiny"], args.threads, extra=["--drain_grace_s", "5"])
     try:
         result["drain"] = asyncio.run(drain(url, proc, bodies, 8)) | {"grace_s": 5}
@@ -253,6 +268,10 @@ def main(args) -> int:
     finally:
         if proc.poll() is None:
             proc.kill()
+    return _write(args, result)
+
+
+def _write(args, result: dict) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "overload.json").write_text(json.dumps(result, indent=1))
     print(f"wrote {args.out / 'overload.json'}")

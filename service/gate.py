@@ -2,9 +2,11 @@
 request's path and query alone, before its body is received.
 
 A /plan request is one frame of a known model: it is admitted here (``service.admission``) and
-holds its frame until answered, so a refusal costs neither the upload nor a parse. A V2 infer
-request's batch is known only from its body: it is refused here if its model's bulk lane has no
-room for even one row, and admitted for its real batch after parsing.
+holds its frame until answered, so a refusal costs neither the upload nor a parse. A binary V2
+infer request's batch follows from its lengths (body less JSON header, over the bytes of one
+frame's inputs): it is admitted here for that many rows of the bulk lane. A JSON one's batch is
+known only from its body: it is refused here if the bulk lane has no room for even one row, and
+admitted for its batch after parsing.
 """
 
 from __future__ import annotations
@@ -44,11 +46,32 @@ def at_the_door(state: AppState, template: str, scope: dict) -> tuple[ApiError |
     if template == V2_INFER:
         name = scope["path"].split("/")[3]
         admission = state.admission.get(name)
+        rows = binary_rows(state, name, scope)
+        if rows:
+            try:
+                admission.admit(rows, deadline_s, bulk=True)
+            except Overloaded as err:
+                return refused(name, err), _nothing
+            named["admitted_rows"] = rows
+            return None, lambda: admission.release(rows, bulk=True)
         if admission is not None and admission.bulk >= admission.capacity:
             err = Overloaded("queue_full", f"{admission.bulk} bulk (V2) frames in the system (capacity "
                              f"{admission.capacity}); retry shortly", 1)  # fmt: skip
             return refused(name, err), _nothing
     return None, _nothing
+
+
+def binary_rows(state: AppState, name: str, scope: dict) -> int | None:
+    """A binary V2 request's batch from its declared lengths, when they divide exactly (else None:
+    the route admits it after parsing, and a body that does not add up gets its 400 there)."""
+    model = state.models.get(name)
+    headers = dict(scope.get("headers") or [])
+    total, head = headers.get(b"content-length", b""), headers.get(b"inference-header-content-length", b"")
+    if model is None or not (total.isdigit() and head.isdigit()) or len(total) > 12 or len(head) > 12:
+        return None
+    blobs = int(total) - int(head)
+    rows, extra = divmod(blobs, model.row_bytes)
+    return rows if rows >= 1 and not extra and rows <= state.admission[name].capacity else None
 
 
 def _nothing() -> None:

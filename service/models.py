@@ -69,6 +69,13 @@ class ServedModel:
         self.state_shape = tuple(specs.get("prev_bev", ()))
         self.default_ego2img = CameraRig.build(*self.image_size).ego2img
         self.waypoint_times = m["waypoint_times_s"]
+        # bytes of one frame's inputs in the V2 binary form: a binary request's length gives its batch
+        dtypes = {"uint8": 1, "float32": 4, "int64": 8}
+        self.row_bytes = sum(
+            int(np.prod(s["shape"][1:], dtype=np.int64)) * dtypes[s["dtype"]]
+            for s in m["inputs"]
+            if s["name"] in self.inputs
+        )
 
     def run(self, frames: list[PlanInput]) -> list[dict[str, np.ndarray]]:
         """Plan a batch: one dict of output arrays (batch axis dropped) per frame, in order."""

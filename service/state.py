@@ -44,6 +44,7 @@ class AppState:
     metrics: ServiceMetrics | None = None
     inference: ThreadPoolExecutor | None = None
     decoding: ThreadPoolExecutor | None = None
+    parsing: ThreadPoolExecutor | None = None  # V2 tensor bodies
     ready: bool = False
     draining: bool = False  # SIGTERM came: not ready, no new work (service.server)
     active: int = 0  # work requests (POST) in flight, counted by the intake middleware
@@ -68,6 +69,7 @@ class AppState:
         # one inference thread per session: each runs its batches back to back with ort_threads cores
         self.inference = ThreadPoolExecutor(max(1, len(self.models)), thread_name_prefix="inference")
         self.decoding = ThreadPoolExecutor(s.decode_threads, thread_name_prefix="decode")
+        self.parsing = ThreadPoolExecutor(1, thread_name_prefix="parse")
         for name, model in self.models.items():
             self.metrics.model_info.labels(name, model.version, model.sha256).set(1)
             self.metrics.queue_capacity.labels(name).set(s.queue_size)
@@ -104,6 +106,6 @@ class AppState:
             self.metrics.ready.set(0.0)
         for batcher in self.batchers.values():
             await batcher.stop()
-        for pool in (self.inference, self.decoding):
+        for pool in (self.inference, self.decoding, self.parsing):
             if pool is not None:
                 pool.shutdown(wait=False, cancel_futures=True)

@@ -69,9 +69,10 @@ def parse_request(body: bytes, header_length: str | None) -> tuple[InferRequest,
             body
         ):  # ASCII digits only
             raise _bad(f"{HEADER} {header_length!r} does not fit a body of {len(body)} bytes")
-        head, rest = body[: int(header_length)], body[int(header_length) :]
+        view = memoryview(body)  # the tensors are read in place, not copied out of the body
+        head, rest = view[: int(header_length)], view[int(header_length) :]
     try:
-        request = InferRequest.model_validate(json.loads(head))
+        request = InferRequest.model_validate(json.loads(bytes(head)))
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise _bad(f"the inference header is not JSON: {e}") from None
     except ValidationError as e:
@@ -83,7 +84,7 @@ def parse_request(body: bytes, header_length: str | None) -> tuple[InferRequest,
             continue
         if not isinstance(size, int) or size < 0 or offset + size > len(rest):
             raise _bad(f"{t.name}: binary_data_size {size!r} runs past the body's {len(rest)} binary bytes")
-        blobs[t.name], offset = rest[offset : offset + size], offset + size
+        blobs[t.name], offset = rest[offset : offset + size], offset + size  # views: no copy
     if offset != len(rest):
         raise _bad(f"{len(rest) - offset} binary bytes belong to no input")
     return request, blobs

@@ -105,17 +105,20 @@ async def infer(name: str, request: Request, state: ReadyDep) -> Response:
     model = _model(state, name)
     request.state.model = name
     body, loop = await request.body(), asyncio.get_running_loop()
-    # parsing a large JSON tensor takes long: in the decode pool, never on the event loop
+    # parsing a large JSON tensor takes long: in a thread of its own, never on the event loop
+    # nor in the decode pool, where it would hold /plan's frames up
     req, feed, wanted, binary = await loop.run_in_executor(
-        state.decoding, infer_inputs, model, body, request.headers.get(HEADER), MAX_BATCH
+        state.parsing, infer_inputs, model, body, request.headers.get(HEADER), MAX_BATCH
     )
     batch = rows_of(feed)
     admission = state.admission[name]
     if batch > admission.capacity:
         raise ApiError(400, "bad_tensor", f"batch {batch} is over the {admission.capacity} frames model "
                        f"{name} admits at once; split it")  # fmt: skip
+    door = getattr(request.state, "admitted_rows", None) == batch  # admitted from its lengths
     try:
-        admission.admit(batch, remaining_s(state, t0), bulk=True)
+        if not door:
+            admission.admit(batch, remaining_s(state, t0), bulk=True)
     except Overloaded as err:
         raise refused(name, err) from None
     try:
@@ -123,7 +126,8 @@ async def infer(name: str, request: Request, state: ReadyDep) -> Response:
     except DeadlineExceeded:
         raise ApiError(504, "deadline", f"no answer within {state.settings.deadline_ms:g} ms") from None
     finally:
-        admission.release(batch, bulk=True)
+        if not door:
+            admission.release(batch, bulk=True)
     state.stats[name].ok(time.perf_counter() - t0, info.queue_s, info.inference_s, batch)
     state.metrics.planned(name, "vision", batch)
     head = {"model_name": name, "model_version": model.version, "id": req.id}
