@@ -9,6 +9,8 @@ pixel is decoded, so a decompression bomb is refused cheaply.
 from __future__ import annotations
 
 import io
+import math
+import time
 import warnings
 
 import numpy as np
@@ -79,8 +81,11 @@ def decode_frame(data: bytes, size: tuple[int, int]) -> tuple[np.ndarray, tuple[
 
 
 class DecodeRate:
-    """Measured decode seconds per produced pixel, per format (a running average), so a request's
-    decode time is known from its headers before a pixel is decoded."""
+    """Decode seconds per produced pixel, per format, so a request's decode time is known from its
+    headers before a pixel is decoded. Measured once on this machine (``calibrate``), idle, and
+    then fixed: it sizes what a frame costs, not how busy the server is (admission's job). A rate
+    that followed the load once ratcheted up under it until every camera frame was refused, and
+    with nothing decoded any more it never came down."""
 
     def __init__(self, jpeg_s_per_px: float = 5e-9, png_s_per_px: float = 2e-8):
         self.s_per_px = {"JPEG": jpeg_s_per_px, "PNG": png_s_per_px}
@@ -88,9 +93,21 @@ class DecodeRate:
     def estimate_s(self, frames: list[Opened], size: tuple[int, int]) -> float:
         return sum(f.work_px(size) * self.s_per_px[f.kind] for f in frames)
 
-    def observe(self, frame: Opened, size: tuple[int, int], seconds: float) -> None:
-        rate = seconds / max(1, frame.work_px(size))
-        self.s_per_px[frame.kind] += 0.1 * (rate - self.s_per_px[frame.kind])
+    def calibrate(self, size: tuple[int, int], runs: int = 3) -> DecodeRate:
+        """Time this machine's decoding of a synthetic 1600x900 frame in each format (best of runs)."""
+        y, x = np.mgrid[0:900, 0:1600]
+        card = np.stack([x * 255 // 1600, y * 255 // 900, (x * y) % 251], -1).astype(np.uint8)
+        for kind in ("JPEG", "PNG"):
+            buf = io.BytesIO()
+            Image.fromarray(card).save(buf, kind)
+            best = math.inf
+            for _ in range(runs):
+                t = time.perf_counter()
+                frame = Opened(buf.getvalue())
+                frame.decode(size)
+                best = min(best, time.perf_counter() - t)
+            self.s_per_px[kind] = best / frame.work_px(size)
+        return self
 
 
 def _too_big(w: int | None = None, h: int | None = None) -> str:

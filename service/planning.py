@@ -78,12 +78,10 @@ def decode_frames(
                        f"{max(0.0, left_s) * 1e3:.3g} ms left before the deadline")  # fmt: skip
     images = []
     for cam in CAMERAS:
-        t = time.perf_counter()
         try:
             images.append(opened[cam].decode(model.image_size))
         except FrameError as err:
             raise ApiError(422, "bad_image", f"{cam}: {err}") from None
-        rate.observe(opened[cam], model.image_size, time.perf_counter() - t)
     src_hw = sizes[0]
     e2i = np.asarray(meta.ego2img, np.float32) if meta.ego2img is not None else rig_ego2img(*src_hw)
     return np.stack(images), scale_ego2img(e2i, src_hw, model.image_size)

@@ -70,6 +70,10 @@ class AppState:
         self.inference = ThreadPoolExecutor(max(1, len(self.models)), thread_name_prefix="inference")
         self.decoding = ThreadPoolExecutor(s.decode_threads, thread_name_prefix="decode")
         self.parsing = ThreadPoolExecutor(1, thread_name_prefix="parse")
+        sizes = {m.image_size for m in self.models.values()}
+        if sizes:  # the largest input the decode rate is measured at: the most pixels kept per frame
+            size = max(sizes, key=lambda hw: hw[0] * hw[1])
+            await loop.run_in_executor(self.decoding, self.decode_rate.calibrate, size)
         for name, model in self.models.items():
             self.metrics.model_info.labels(name, model.version, model.sha256).set(1)
             self.metrics.queue_capacity.labels(name).set(s.queue_size)

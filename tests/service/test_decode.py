@@ -88,9 +88,8 @@ def test_decode_work_is_known_from_the_header(camera_frame):
     assert jpeg.work_px((300, 500)) == 800 * 450  # 1/4 would not: 1/2
     rate = DecodeRate(jpeg_s_per_px=1e-9, png_s_per_px=1e-8)
     assert rate.estimate_s([png, jpeg], (96, 160)) == pytest.approx(1600 * 900 * 1e-8 + 200 * 113 * 1e-9)
-    for _ in range(200):
-        rate.observe(png, (96, 160), seconds=0.0288)
-    assert rate.s_per_px["PNG"] == pytest.approx(2e-8, rel=0.01)
+    rate.calibrate((96, 160), runs=1)  # this machine's own rates, from a synthetic frame
+    assert 0 < rate.s_per_px["JPEG"] < 1e-6 and 0 < rate.s_per_px["PNG"] < 1e-6
 
 
 def test_frames_too_costly_to_decode_are_refused_by_their_headers(model_repo, scene_jpegs):
