@@ -26,6 +26,7 @@ import numpy as np
 from PIL import Image
 
 from loadtest.server import launch
+from loadtest.v2 import binary_request
 
 COUNT = re.compile(r"^dima_request_duration_seconds_count\{([^}]*)\} (\S+)$", re.MULTILINE)
 CAMERAS = ("CAM_FRONT", "CAM_FRONT_RIGHT", "CAM_FRONT_LEFT", "CAM_BACK", "CAM_BACK_LEFT", "CAM_BACK_RIGHT")
@@ -50,23 +51,18 @@ def corpus(url: str) -> list[tuple[str, Callable[[httpx.Client], httpx.Response]
     """(name, send) pairs: each sends one hand-made request."""
     meta = json.dumps({"command": "straight"})
     big = _png(8000, 4800)
-    spec = httpx.get(f"{url}/v2/models/tiny", timeout=10, trust_env=False).json()
-    dtypes = {"UINT8": np.uint8, "FP32": np.float32, "INT64": np.int64}
 
     def v2(command: int, header: str | None = None, fill: float = 0.0):
-        """A binary V2 request for the served tiny graph (shapes from its metadata)."""
-        tensors, blobs = [], []
-        for t in spec["inputs"]:
-            shape = [1 if d == -1 else d for d in t["shape"]]
-            value = command if t["name"] == "command" else fill if t["datatype"] == "FP32" else 0
-            a = np.full(shape, value, dtypes[t["datatype"]])
-            tensors.append({"name": t["name"], "shape": shape, "datatype": t["datatype"],
-                            "parameters": {"binary_data_size": a.nbytes}})  # fmt: skip
-            blobs.append(a.tobytes())
-        head = json.dumps({"inputs": tensors}).encode()
-        length = (header if header is not None else str(len(head))).encode()  # "²" goes as UTF-8 bytes
-        hdr = {"Inference-Header-Content-Length": length}
-        return lambda c: c.post("/v2/models/tiny/infer", content=head + b"".join(blobs), headers=hdr)
+        """A one-row binary V2 request for the served tiny graph: ``command`` and ``fill`` in the
+        float inputs, ``header`` in place of the true header length."""
+
+        def value(name: str, shape: list[int], dtype) -> np.ndarray:
+            return np.full(shape, command if name == "command" else fill if dtype is np.float32 else 0, dtype)
+
+        path, body, hdr = binary_request(url, "tiny", 1, value)
+        if header is not None:
+            hdr = {"Inference-Header-Content-Length": header.encode()}  # "²" goes as UTF-8 bytes
+        return lambda c: c.post(path, content=body, headers=hdr)
 
     def files(frames: dict[str, bytes], meta_part: str = meta):
         parts = [(c, (f"{c}.png", b, "image/png")) for c, b in frames.items()]

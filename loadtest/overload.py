@@ -30,8 +30,7 @@ import numpy as np
 from loadtest.frames import Bodies, camera_frames, load_keyframes
 from loadtest.observe import Samples, scrape
 from loadtest.server import launch
-
-DTYPES = {"UINT8": np.uint8, "FP32": np.float32, "INT64": np.int64}
+from loadtest.v2 import binary_request
 
 
 class Rss:
@@ -135,25 +134,19 @@ def plan_requests(bodies: Bodies, tag: str):
 
 
 def v2_flood_request(url: str, batch: int) -> tuple[str, bytes, dict]:
-    spec = httpx.get(f"{url}/v2/models/tiny", timeout=10, trust_env=False).json()
+    """A binary V2 request of ``batch`` random frames for tiny (what a raw-tensor client sends)."""
     rng = np.random.default_rng(0)
-    tensors, blobs = [], []
-    for t in spec["inputs"]:
-        shape = [batch if d == -1 else d for d in t["shape"]]
-        if t["name"] == "images":
-            a = rng.integers(0, 256, shape, dtype=np.uint8)
-        elif t["name"] == "command":
-            a = np.full(shape, 2, np.int64)
-        elif t["name"] == "ego2img":
-            a = np.tile(np.eye(4, dtype=np.float32), (*shape[:-2], 1, 1))
-        else:
-            a = np.zeros(shape, DTYPES[t["datatype"]])
-        tensors.append({"name": t["name"], "shape": shape, "datatype": t["datatype"],
-                        "parameters": {"binary_data_size": a.nbytes}})  # fmt: skip
-        blobs.append(a.tobytes())
-    head = json.dumps({"inputs": tensors, "outputs": [{"name": "trajectory"}]}).encode()
-    headers = {"Inference-Header-Content-Length": str(len(head))}
-    return "/v2/models/tiny/infer", head + b"".join(blobs), headers
+
+    def value(name: str, shape: list[int], dtype) -> np.ndarray:
+        if name == "images":
+            return rng.integers(0, 256, shape, dtype=np.uint8)
+        if name == "command":
+            return np.full(shape, 2, np.int64)
+        if name == "ego2img":
+            return np.tile(np.eye(4, dtype=np.float32), (*shape[:-2], 1, 1))
+        return np.zeros(shape, dtype)
+
+    return binary_request(url, "tiny", batch, value, outputs=["trajectory"])
 
 
 def flood_process(url: str, clients: int, duration_s: float, out) -> None:

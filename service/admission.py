@@ -13,7 +13,6 @@ the refusals cost microseconds and the admitted requests still meet their deadli
 from __future__ import annotations
 
 import math
-import threading
 from contextlib import contextmanager
 
 HEADROOM = 0.8  # admit only what the estimate finishes within 80% of the time left: costs vary
@@ -35,8 +34,7 @@ class Admission:
         self.capacity, self.frame_s, self.decode_s = capacity, frame_s, decode_s
         self.decode_threads, self.bulk_slice = decode_threads, bulk_slice
         self.in_system = 0  # /plan frames
-        self.bulk = 0  # V2 rows
-        self._lock = threading.Lock()  # costs are measured in executor threads
+        self.bulk = 0  # V2 rows; admission and costs are all kept on the event loop: no lock
 
     @property
     def cost_s(self) -> float:
@@ -86,12 +84,10 @@ class Admission:
             self.release(frames, bulk)
 
     def observe_batch(self, frames: int, seconds: float) -> None:
-        with self._lock:
-            self.frame_s += EWMA * (seconds / frames - self.frame_s)
+        self.frame_s += EWMA * (seconds / frames - self.frame_s)
 
     def observe_decode(self, seconds: float) -> None:
-        with self._lock:
-            self.decode_s += EWMA * (seconds - self.decode_s)
+        self.decode_s += EWMA * (seconds - self.decode_s)
 
     def _retry_after(self) -> int:
         return max(1, math.ceil(self.backlog_s(bulk=True)))

@@ -51,6 +51,22 @@ class Endpoints:
                 return template
         return OTHER
 
+    def of(self, scope: dict) -> str:
+        """The request's template, matched once and kept in its scope for the layers after."""
+        named = scope.setdefault("state", {})
+        if "endpoint" not in named:
+            named["endpoint"] = self(scope["path"])
+        return named["endpoint"]
+
+
+def error_response(state: AppState, scope: dict, endpoints: Endpoints, err: ApiError) -> JSONResponse:
+    """A client-facing failure, counted by endpoint and reason. The KServe V2 / Open Inference
+    Protocol answers errors as ``{"error": ...}`` (its clients read that), the rest ``{"detail": ...}``."""
+    if state.metrics is not None:
+        state.metrics.failures.labels(endpoints.of(scope), err.reason).inc()
+    key = "error" if scope["path"].startswith("/v2/") else "detail"
+    return JSONResponse({key: err.message, "reason": err.reason}, status_code=err.status, headers=err.headers)
+
 
 def closed(value: str, allowed) -> str:
     return value if value in allowed else OTHER
@@ -70,7 +86,7 @@ class RequestMetrics:
         metrics = self.state.metrics
         if scope["type"] != "http" or scope["path"] in _UNTIMED or metrics is None:
             return await self.app(scope, receive, send)
-        path, code, t0 = self.endpoints(scope["path"]), 500, time.perf_counter()
+        path, code, t0 = self.endpoints.of(scope), 500, time.perf_counter()
 
         async def send_and_note(message):
             nonlocal code
@@ -121,7 +137,7 @@ class Intake:
         if self.state.draining:
             return await self._answer(scope, send, ApiError(503, "draining", "the service is shutting down",
                                                             {"Retry-After": "1"}))  # fmt: skip
-        template = self.endpoints(scope["path"])
+        template = self.endpoints.of(scope)
         declared = headers.get(b"content-length", b"")
         size = min(int(declared) if declared.isdigit() and len(declared) < 16 else self.limit, self.limit)
         held = self.held.get(template, 0)  # per endpoint: a flood of V2 bodies leaves /plan its share
@@ -129,7 +145,7 @@ class Intake:
             busy = ApiError(503, "busy", f"{held / 2**20:.0f} MiB of {template} bodies held; retry shortly",
                             {"Retry-After": "1"})  # fmt: skip
             return await self._answer(scope, send, busy)
-        refusal, release = at_the_door(self.state, template, scope)
+        refusal, release = at_the_door(self.state, template, scope, headers)
         if refusal is not None:
             return await self._answer(scope, send, refusal)
         self.state.active += 1
@@ -166,13 +182,7 @@ class Intake:
         await self.app(scope, replay, send)
 
     async def _answer(self, scope, send, err: ApiError) -> None:
-        if self.state.metrics is not None:
-            self.state.metrics.failures.labels(self.endpoints(scope["path"]), err.reason).inc()
-        key = "error" if scope["path"].startswith("/v2/") else "detail"
-        body = JSONResponse(
-            {key: err.message, "reason": err.reason}, status_code=err.status, headers=err.headers
-        )
-        await body(scope, None, send)
+        await error_response(self.state, scope, self.endpoints, err)(scope, None, send)
 
     async def _read(self, scope, receive, send, headers: dict) -> bytes | None:
         declared = headers.get(b"content-length")
@@ -211,11 +221,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     endpoints = Endpoints(app)
 
     def fail(request: Request, status: int, reason: str, message: str, headers=None) -> JSONResponse:
-        if state.metrics is not None:
-            state.metrics.failures.labels(endpoints(request.url.path), reason).inc()
-        # the KServe V2 / Open Inference Protocol answers errors as {"error": ...}: its clients read that
-        key = "error" if request.url.path.startswith("/v2/") else "detail"
-        return JSONResponse({key: message, "reason": reason}, status_code=status, headers=headers)
+        return error_response(state, request.scope, endpoints, ApiError(status, reason, message, headers))
 
     @app.exception_handler(ApiError)
     async def api_error(request: Request, err: ApiError):

@@ -26,9 +26,10 @@ def refused(model_name: str, err: Overloaded) -> ApiError:
                     headers={"Retry-After": str(err.retry_after_s)})  # fmt: skip
 
 
-def at_the_door(state: AppState, template: str, scope: dict) -> tuple[ApiError | None, Callable[[], None]]:
+def at_the_door(state: AppState, template: str, scope: dict, headers: dict[bytes, bytes]
+                ) -> tuple[ApiError | None, Callable[[], None]]:  # fmt: skip
     """(a refusal, or None; what to call when the request is answered). Records the arrival time
-    in ``scope["state"]["t0"]`` (the deadline counts from there) and, for /plan, the admitted model."""
+    in ``scope["state"]["t0"]`` (the deadline counts from there) and the V2 rows admitted here."""
     named = scope.setdefault("state", {})
     named["t0"] = time.perf_counter()
     deadline_s = state.settings.deadline_ms / 1e3
@@ -41,12 +42,11 @@ def at_the_door(state: AppState, template: str, scope: dict) -> tuple[ApiError |
             state.admission[name].admit(1, deadline_s)
         except Overloaded as err:
             return refused(name, err), _nothing
-        named["admitted"] = name
         return None, lambda: state.admission[name].release(1)
     if template == V2_INFER:
         name = scope["path"].split("/")[3]
         admission = state.admission.get(name)
-        rows = binary_rows(state, name, scope)
+        rows = binary_rows(state, name, headers)
         if rows:
             try:
                 admission.admit(rows, deadline_s, bulk=True)
@@ -61,11 +61,10 @@ def at_the_door(state: AppState, template: str, scope: dict) -> tuple[ApiError |
     return None, _nothing
 
 
-def binary_rows(state: AppState, name: str, scope: dict) -> int | None:
+def binary_rows(state: AppState, name: str, headers: dict[bytes, bytes]) -> int | None:
     """A binary V2 request's batch from its declared lengths, when they divide exactly (else None:
     the route admits it after parsing, and a body that does not add up gets its 400 there)."""
     model = state.models.get(name)
-    headers = dict(scope.get("headers") or [])
     total, head = headers.get(b"content-length", b""), headers.get(b"inference-header-content-length", b"")
     if model is None or not (total.isdigit() and head.isdigit()) or len(total) > 12 or len(head) > 12:
         return None

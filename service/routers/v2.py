@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import asyncio
 import time
+from contextlib import nullcontext
 
 from fastapi import APIRouter, Request, Response
 
@@ -115,19 +116,14 @@ async def infer(name: str, request: Request, state: ReadyDep) -> Response:
     if batch > admission.capacity:
         raise ApiError(400, "bad_tensor", f"batch {batch} is over the {admission.capacity} frames model "
                        f"{name} admits at once; split it")  # fmt: skip
-    door = getattr(request.state, "admitted_rows", None) == batch  # admitted from its lengths
+    at_door = getattr(request.state, "admitted_rows", None) == batch  # admitted from its lengths
     try:
-        if not door:
-            admission.admit(batch, remaining_s(state, t0), bulk=True)
+        with nullcontext() if at_door else admission.slot(batch, remaining_s(state, t0), bulk=True):
+            out, info = await state.batchers[name].submit(feed, remaining_s(state, t0), bulk=True)
     except Overloaded as err:
         raise refused(name, err) from None
-    try:
-        out, info = await state.batchers[name].submit(feed, remaining_s(state, t0), bulk=True)
     except DeadlineExceeded:
         raise ApiError(504, "deadline", f"no answer within {state.settings.deadline_ms:g} ms") from None
-    finally:
-        if not door:
-            admission.release(batch, bulk=True)
     state.stats[name].ok(time.perf_counter() - t0, info.queue_s, info.inference_s, batch)
     state.metrics.planned(name, "vision", batch)
     head = {"model_name": name, "model_version": model.version, "id": req.id}

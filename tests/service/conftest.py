@@ -41,6 +41,19 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+def wait_for(url: str, path: str = "/readyz", timeout_s: float = 60.0) -> bool:
+    """Poll ``GET path`` until it answers 200 (the server may not be listening yet)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            if httpx.get(f"{url}{path}", timeout=1).status_code == 200:
+                return True
+        except httpx.TransportError:
+            pass
+        time.sleep(0.05)
+    return False
+
+
 class Server:
     """uvicorn serving ``create_app(settings)`` in a thread, on a free loopback port."""
 
@@ -54,15 +67,9 @@ class Server:
 
     def __enter__(self):
         self.thread.start()
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline:
-            try:
-                if httpx.get(f"{self.url}/readyz", timeout=1).status_code == 200:
-                    return self
-            except httpx.TransportError:
-                pass
-            time.sleep(0.1)
-        raise RuntimeError("server did not become ready")
+        if not wait_for(self.url):
+            raise RuntimeError("server did not become ready")
+        return self
 
     def __exit__(self, *exc):
         self.server.should_exit = True

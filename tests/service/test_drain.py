@@ -12,7 +12,7 @@ import time
 
 import httpx
 
-from tests.service.conftest import free_port
+from tests.service.conftest import free_port, wait_for
 from tests.service.test_intake import _stalled_upload
 from tests.service.test_overload import binary_infer, gauge
 
@@ -29,13 +29,8 @@ def test_sigterm_drains_in_flight_work_and_exits_within_the_grace(model_repo):
         cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=os.environ | {"OMP_NUM_THREADS": "1"}
     )
     try:
+        assert wait_for(url)
         deadline = time.monotonic() + 60
-        while time.monotonic() < deadline:
-            try:
-                if httpx.get(f"{url}/readyz", timeout=1).status_code == 200:
-                    break
-            except httpx.TransportError:
-                time.sleep(0.1)
         stalled = _stalled_upload(url, "/plan", 50_000)  # never finishes its body
         with concurrent.futures.ThreadPoolExecutor(1) as pool:
             # 16 one-frame batches, in flight a while (the depth counts the stalled upload too)

@@ -15,7 +15,7 @@ from PIL import Image
 
 from model.world.camera import CAMERAS
 from service.settings import Settings
-from tests.service.conftest import Server, multipart
+from tests.service.conftest import Server, multipart, wait_for
 from tests.service.test_v2 import _inputs
 
 META = {"command": "straight"}
@@ -120,13 +120,7 @@ def test_a_corrupt_model_file_keeps_the_service_unready_and_says_why(model_repo,
     try:
         server = Server(settings)
         server.thread.start()
-        deadline = time.monotonic() + 30
-        while time.monotonic() < deadline:
-            try:
-                if httpx.get(f"{server.url}/healthz", timeout=1).status_code == 200:
-                    break
-            except httpx.TransportError:
-                time.sleep(0.05)
+        assert wait_for(server.url, "/healthz", 30)  # up, and never ready
         r = httpx.get(f"{server.url}/readyz")
         assert r.status_code == 503 and not r.json()["ready"]
         assert "planner.onnx" in r.json()["errors"]["tiny"]
