@@ -1,5 +1,6 @@
-"""Shared fixtures, made once per test session: small generated world splits, and a model
-repository of two small exported planners (service, load-test and monitoring tests use it)."""
+"""Shared fixtures, made once per test session: small generated world splits, a model repository
+of two small exported planners (service, load-test and monitoring tests use it), and a small MLLM
+trained for a few steps, shipped and exported (model, export and service tests)."""
 
 from dataclasses import replace
 
@@ -7,8 +8,10 @@ import pytest
 import torch
 
 from export.__main__ import main as export
+from export.mllm import main as export_mllm
 from model.checkpoint import save_checkpoint
 from model.config import TINY
+from model.mllm.ship import main as ship_mllm
 from model.planner import Planner
 from model.world.__main__ import main as world_cli
 
@@ -43,4 +46,55 @@ def model_repo(tmp_path_factory):
         ckpt = root / f"{name}.pt"
         save_checkpoint(ckpt, cfg, Planner(cfg), step=1)
         assert export(["--checkpoint", str(ckpt), "--out", str(root / name)]) == 0
+    return root
+
+
+SMALL_LM = [
+    "--lm-hidden",
+    "64",
+    "--lm-layers",
+    "2",
+    "--lm-heads",
+    "2",
+    "--lm-ffn",
+    "128",
+    "--vocab-size",
+    "400",
+]
+
+
+@pytest.fixture(scope="session")
+def mllm_world(make_world):
+    return make_world("train", 16)
+
+
+@pytest.fixture(scope="session")
+def encoder_ckpt(tmp_path_factory):
+    cfg = replace(TINY, image_size=(32, 48))
+    torch.manual_seed(0)
+    path = tmp_path_factory.mktemp("encoder") / "tiny.pt"
+    save_checkpoint(path, cfg, Planner(cfg), step=1)
+    return path
+
+
+@pytest.fixture(scope="session")
+def mllm_run(mllm_world, encoder_ckpt, tmp_path_factory):
+    """An MLLM trained for a few steps over the random encoder: its checkpoint.pt."""
+    from model.train_mllm import main
+
+    out = tmp_path_factory.mktemp("mllm")
+    args = ["--init-from", str(encoder_ckpt), "--data", str(mllm_world), "--out", str(out),
+            "--batch-size", "4", "--workers", "0", "--steps", "3", *SMALL_LM]  # fmt: skip
+    assert main(args) == 0
+    return out / "checkpoint.pt"
+
+
+@pytest.fixture(scope="session")
+def mllm_repo(mllm_run, encoder_ckpt, tmp_path_factory):
+    """A model repository serving the few-step MLLM: ``tiny`` (its encoder, exported with
+    ``python -m export``) and ``mllm`` (shipped, then exported with ``python -m export.mllm``)."""
+    root = tmp_path_factory.mktemp("mllm_repo")
+    assert export(["--checkpoint", str(encoder_ckpt), "--out", str(root / "tiny")]) == 0
+    assert ship_mllm(["--checkpoint", str(mllm_run), "--out", str(root / "mllm")]) == 0
+    assert export_mllm(["--model", str(root / "mllm")]) == 0
     return root

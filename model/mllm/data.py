@@ -13,8 +13,7 @@ import torch
 from torch.utils.data import Dataset
 
 from model.mllm.cache import BeamCache
-from model.mllm.pointer import question_tag
-from model.mllm.tokenizer import answer_text, prompt_text
+from model.mllm.prompt import answer_text, prompt_text, question_tag
 from model.world.reader import WorldReader
 
 

@@ -6,24 +6,13 @@ path is tested against."""
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
 
 import torch
 from torch import Tensor
 
 from model.mllm.pointer import question_tags
-from model.mllm.tokenizer import prompt_text
-
-
-@dataclass(frozen=True)
-class Sampling:
-    max_new_tokens: int = 64
-    temperature: float = 0.0  # 0: greedy
-    top_p: float = 1.0
-    top_k: int = 0  # 0: no top-k cut
-    seed: int | None = None
-    stop: tuple[str, ...] = ()
-    ignore_eos: bool = False  # benchmarks: always generate max_new_tokens
+from model.mllm.prompt import prompt_text
+from model.mllm.sampling import Sampling
 
 
 def next_token(logits: Tensor, s: Sampling, gen: torch.Generator | None) -> int:

@@ -13,27 +13,13 @@ has the LM read tags as text alone.
 from __future__ import annotations
 
 import math
-import re
 
 import torch
 from torch import Tensor, nn
 
+from model.mllm.prompt import question_tag
 from model.planner import DecoderLayer
 from model.world.camera import CAMERAS
-from model.world.qa import REF_H, REF_W
-
-TAG = re.compile(r"<c\d+,(CAM_[A-Z_]+),(-?\d+(?:\.\d+)?),(-?\d+(?:\.\d+)?)>")
-TAG_FEATURES = 4  # camera index, u / width, v / height, present
-
-
-def question_tag(question: str) -> list[float]:
-    """The first tag of a question as [camera index, u / W, v / H, 1], or zeros when it has none
-    (or names a camera the rig does not have)."""
-    for m in TAG.finditer(question):
-        if m.group(1) in CAMERAS:
-            u, v = float(m.group(2)) / REF_W, float(m.group(3)) / REF_H
-            return [float(CAMERAS.index(m.group(1))), u, v, 1.0]
-    return [0.0] * TAG_FEATURES
 
 
 def question_tags(questions: list[str]) -> Tensor:

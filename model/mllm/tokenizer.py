@@ -15,18 +15,8 @@ from pathlib import Path
 from tokenizers import Tokenizer, decoders, models, pre_tokenizers, trainers
 from transformers import PreTrainedTokenizerFast
 
+from model.mllm.prompt import BOS, EOS, PAD, prompt_text
 from model.world.classes import COMMANDS
-
-PAD, BOS, EOS = "<pad>", "<bos>", "<eos>"
-QUESTION, ANSWER = "Question: ", "\nAnswer:"  # the prompt around a question; the answer follows
-
-
-def prompt_text(question: str) -> str:
-    return f"{QUESTION}{question}{ANSWER}"
-
-
-def answer_text(answer: str) -> str:
-    return f" {answer}"
 
 
 def train_tokenizer(texts: Iterable[str], vocab_size: int = 1024) -> PreTrainedTokenizerFast:

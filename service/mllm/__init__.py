@@ -1,0 +1,1 @@
+"""Serving the MLLM torch-free: ``runtime`` (its ONNX graphs), ``generation`` (the token loop)."""
