@@ -1,4 +1,4 @@
-# The /plan service: ONNX Runtime only, no torch. Same install as `make serve` (the `serve` extra).
+# The /plan service (and /ask with DIMA_ASK=true): ONNX Runtime only, no torch. Same install as `make serve` (the `serve` extra).
 FROM python:3.11-slim
 
 ENV PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 PIP_NO_CACHE_DIR=1 \
@@ -15,6 +15,9 @@ RUN pip install ".[serve]" && useradd --create-home --uid 10001 dima
 # (DIMA_INT8=true serves it); checkpoints stay out of the image
 COPY artifacts/tiny/manifest.json artifacts/tiny/planner.onnx artifacts/tiny/planner.int8.onnx ./artifacts/tiny/
 COPY artifacts/base/manifest.json artifacts/base/planner.onnx artifacts/base/planner.int8.onnx ./artifacts/base/
+# the MLLM for /ask and /v1/chat/completions, served with DIMA_ASK=true: its torch-free graphs only
+COPY artifacts/mllm_tiny/manifest.json ./artifacts/mllm_tiny/
+COPY artifacts/mllm_tiny/mllm ./artifacts/mllm_tiny/mllm
 
 USER dima
 EXPOSE 8000

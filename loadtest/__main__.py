@@ -210,7 +210,7 @@ def compare(args, argv: list[str]) -> int:
     }
     samples: dict = {}
     try:
-        cards = {c["name"]: c for c in _get(url, "/v1/models").json()["models"]}
+        cards = {c["id"]: c for c in _get(url, "/v1/models").json()["data"]}
         for name in args.models:
             card = cards[name]
             folder = cameras if args.frames == "camera" else model_frames(cameras, tuple(card["image_size"]))

@@ -73,7 +73,7 @@ def _load_frames(environment, **_):
         folder = Path(opts.frames_dir)
     elif opts.frames_kind == "model":
         with urllib.request.urlopen(f"{environment.host}/v1/models", timeout=10) as r:
-            cards = json.load(r)["models"]
+            cards = json.load(r)["data"]
         size = next(c["image_size"] for c in cards if c["name"] == opts.model)
         folder = model_frames(camera_frames(), tuple(size))
     else:

@@ -20,7 +20,7 @@ from starlette.routing import compile_path
 from service.deps import key_error
 from service.gate import at_the_door
 from service.openapi import name_models
-from service.routers import health, models, plan, v2
+from service.routers import ask, chat, health, models, plan, v2
 from service.settings import Settings
 from service.state import ApiError, AppState
 
@@ -32,6 +32,7 @@ _OPEN_PREFIXES = ("/docs", "/redoc")
 HTTP_REASONS = {400: "bad_request", 404: "not_found", 405: "method_not_allowed", 413: "too_large"}
 OTHER = "other"  # the one label value for whatever is not in a closed set
 MODES = ("", "vision", "dual")
+CHAT = "/v1/chat/completions"
 
 
 class Endpoints:
@@ -61,9 +62,14 @@ class Endpoints:
 
 def error_response(state: AppState, scope: dict, endpoints: Endpoints, err: ApiError) -> JSONResponse:
     """A client-facing failure, counted by endpoint and reason. The KServe V2 / Open Inference
-    Protocol answers errors as ``{"error": ...}`` (its clients read that), the rest ``{"detail": ...}``."""
+    Protocol answers errors as ``{"error": ...}`` and OpenAI's chat API as ``{"error": {"message",
+    ...}}`` (their clients read those), the rest ``{"detail": ...}``."""
     if state.metrics is not None:
         state.metrics.failures.labels(endpoints.of(scope), err.reason).inc()
+    if scope["path"] == CHAT:  # OpenAI's shape: its client reads error.message
+        kind = "invalid_request_error" if err.status < 500 else "server_error"
+        body = {"error": {"message": err.message, "type": kind, "param": None, "code": err.reason}}
+        return JSONResponse(body, status_code=err.status, headers=err.headers)
     key = "error" if scope["path"].startswith("/v2/") else "detail"
     return JSONResponse({key: err.message, "reason": err.reason}, status_code=err.status, headers=err.headers)
 
@@ -81,6 +87,9 @@ class RequestMetrics:
 
     def __init__(self, app, state: AppState, endpoints: Endpoints):
         self.app, self.state, self.endpoints = app, state, endpoints
+
+    def _mllm(self) -> str | None:
+        return None if self.state.ask is None else self.state.ask.runtime.name
 
     async def __call__(self, scope, receive, send):
         metrics = self.state.metrics
@@ -101,7 +110,7 @@ class RequestMetrics:
             metrics.in_flight.labels(path).dec()
             named = scope.get("state", {})
             model = named.get("model", "")
-            model = model if model == "" or model in self.state.models else OTHER
+            model = model if model == "" or model in self.state.models or model == self._mllm() else OTHER
             labels = (path, model, closed(named.get("mode", ""), MODES), str(code))
             metrics.request.labels(*labels).observe(time.perf_counter() - t0)
 
@@ -238,7 +247,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         msg = "; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in err.errors())
         return fail(request, 422, "bad_request", msg)
 
-    for router in (health.router, models.router, plan.router, v2.router):
+    for router in (health.router, models.router, plan.router, ask.router, chat.router, v2.router):
         app.include_router(router)
     app.openapi_schema = None
     build_schema = app.openapi

@@ -6,7 +6,8 @@ holds its frame until answered, so a refusal costs neither the upload nor a pars
 infer request's batch follows from its lengths (body less JSON header, over the bytes of one
 frame's inputs): it is admitted here for that many rows of the bulk lane. A JSON one's batch is
 known only from its body: it is refused here if the bulk lane has no room for even one row, and
-admitted for its batch after parsing.
+admitted for its batch after parsing. A question (/ask, /v1/chat/completions) takes one of the
+MLLM's own slots, apart from every planner's.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from service.admission import Overloaded
 from service.state import ApiError, AppState
 
 PLAN, V2_INFER = "/plan", "/v2/models/{name}/infer"
+ASK = ("/ask", "/v1/chat/completions")  # the MLLM's own admission (``service.asking.AskSlots``)
 
 
 def refused(model_name: str, err: Overloaded) -> ApiError:
@@ -43,6 +45,14 @@ def at_the_door(state: AppState, template: str, scope: dict, headers: dict[bytes
         except Overloaded as err:
             return refused(name, err), _nothing
         return None, lambda: state.admission[name].release(1)
+    if template in ASK:
+        if state.ask is None:
+            return None, _nothing  # the router answers why not
+        try:
+            state.ask.slots.admit()
+        except Overloaded as err:
+            return refused(state.ask.runtime.name, err), _nothing
+        return None, state.ask.slots.release
     if template == V2_INFER:
         name = scope["path"].split("/")[3]
         admission = state.admission.get(name)

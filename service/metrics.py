@@ -136,6 +136,7 @@ class ServiceMetrics:
         self.settings_info = Gauge("dima_settings_info", "The serving settings in force (value 1)",
                                    list(SETTINGS_INFO), registry=r)  # fmt: skip
         self.fps = FrameRate()
+        self.ask = None  # AskMetrics, once an MLLM is served
         r.register(_ScrapeTime(self.fps, stream_counts, models, queue_depths))
 
     def planned(self, model: str, mode: str, frames: int = 1) -> None:

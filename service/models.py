@@ -102,11 +102,11 @@ class ServedModel:
         feed["images"] = np.ascontiguousarray(feed["images"])
         return {k: feed[k] for k in self.inputs}
 
-    def warmup(self, runs: int) -> None:
+    def warmup(self, runs: int, batch: int = 1) -> None:
         h, w = self.image_size
         frame = PlanInput(np.zeros((6, h, w, 3), np.uint8), self.default_ego2img, 2, np.zeros(3, np.float32))
         for _ in range(runs):
-            self.run([frame])
+            self.run([frame] * batch)
 
 
 def load_model(model_dir: Path, name: str, threads: int, int8: bool = False) -> ServedModel:

@@ -5,18 +5,20 @@ see the real request shapes and codes."""
 from __future__ import annotations
 
 from model.world.camera import CAMERAS
+from service.ask_schemas import AskJSON, AskMeta
 from service.schemas import PlanJSON, PlanMeta
 from service.tensors import InferRequest
 
 _MEANING = {
     400: "malformed tensors, or a request the protocol cannot take",
     401: "no or a wrong API key (where the service sets one)",
-    404: "unknown model",
+    404: "unknown model; /ask: no MLLM served, or an unknown frame_ref",
     409: "a mode the model does not ship",
     413: "body over max_body_mb",
     415: "not multipart/form-data or application/json",
     422: "bad frames or meta: unknown, missing or duplicate camera, corrupt image, too costly to decode",
-    503: "not ready, draining, too many uploads, or the model is full (Retry-After says when to retry)",
+    503: "not ready, draining, too many uploads, or the model (or /ask's queue) is full (Retry-After says "
+    "when to retry)",
     504: "no answer within deadline_ms",
 }
 
@@ -70,28 +72,25 @@ def name_models(schema: dict, models: list[str]) -> dict:
     return schema
 
 
-PLAN_BODY = {
-    "requestBody": {
-        "required": True,
-        "content": {
-            "multipart/form-data": {
-                "schema": {
-                    "type": "object",
-                    "required": ["meta", *CAMERAS],
-                    "properties": {
-                        "meta": _inline(PlanMeta) | {"description": "JSON: command, stream_id, ..."},
-                        **{
-                            c: {"type": "string", "format": "binary", "description": f"{c}: JPEG or PNG"}
-                            for c in CAMERAS
-                        },  # fmt: skip
-                    },
-                },
-                "encoding": {"meta": {"contentType": "application/json"}},
-            },
-            "application/json": {"schema": _inline(PlanJSON)},
-        },
+def _frames_body(meta, json_body, meta_doc: str, cameras_required: bool = True) -> dict:
+    """A body of a meta JSON part and a part per camera, or the same as JSON with base64 images."""
+    cameras = {c: {"type": "string", "format": "binary", "description": f"{c}: JPEG or PNG"} for c in CAMERAS}
+    multipart = {
+        "type": "object",
+        "required": ["meta", *CAMERAS] if cameras_required else ["meta"],
+        "properties": {"meta": _inline(meta) | {"description": meta_doc}, **cameras},
     }
-}
+    encoding = {"meta": {"contentType": "application/json"}}
+    content = {
+        "multipart/form-data": {"schema": multipart, "encoding": encoding},
+        "application/json": {"schema": _inline(json_body)},
+    }
+    return {"requestBody": {"required": True, "content": content}}
+
+
+PLAN_BODY = _frames_body(PlanMeta, PlanJSON, "JSON: command, stream_id, ...")
+ASK_BODY = _frames_body(AskMeta, AskJSON, "JSON: question, frame_ref, max_new_tokens, ... (no camera parts "
+                        "with frame_ref)", cameras_required=False)  # fmt: skip
 
 V2_INFER_BODY = {
     "requestBody": {

@@ -7,12 +7,14 @@ import asyncio
 import functools
 import math
 import time
+import uuid
 
 import numpy as np
 
 from model.postprocess import decode_agents, decode_map
 from model.world.camera import CAMERAS, CameraRig
 from model.world.classes import AGENT_CLASSES, MAP_CLASSES
+from service.asking import Frame
 from service.batcher import DeadlineExceeded
 from service.decode import DecodeRate, FrameError, Opened, scale_ego2img
 from service.models import PlanInput, ServedModel
@@ -106,7 +108,7 @@ async def _decode_and_run(
 ):
     """The admitted frame's expensive stages, the deadline checked before each: decode (sized by
     its headers first), the stream's previous state, the batch. -> (outputs, BatchInfo, decode
-    seconds, previous state or None, why)."""
+    seconds, the frame as planned (its prev_bev: the state fused, or None), why)."""
     model = state.models[model_name]
     loop = asyncio.get_running_loop()
     td = time.perf_counter()
@@ -125,7 +127,8 @@ async def _decode_and_run(
         prev, why = state.streams.previous(model_name, meta.stream_id, meta.timestamp,
                                            state.settings.stream_max_gap_s)  # fmt: skip
     status = None if meta.ego_status is None else np.asarray(meta.ego_status, np.float32)
-    feed = model.feed([PlanInput(images, ego2img, meta.command_index, status, prev)])
+    frame = PlanInput(images, ego2img, meta.command_index, status, prev)
+    feed = model.feed([frame])
     left = remaining_s(state, t0)
     if left <= 0:  # spent decoding: queueing it would only waste a batch slot
         raise _deadline(state)
@@ -136,7 +139,17 @@ async def _decode_and_run(
     out = {k: v[0] for k, v in out.items()}  # the one row
     if meta.stream_id and model.temporal:
         state.streams.put(model_name, meta.stream_id, out["bev"], meta.timestamp)
-    return out, info, decode_s, prev, why
+    return out, info, decode_s, frame, why
+
+
+def keep_for_ask(state: AppState, model: ServedModel, request_id: str, frame: PlanInput) -> None:
+    """Keep the frame for /ask's ``frame_ref`` when the MLLM sees this model's input size; the
+    stream state it was fused with only when the MLLM's encoder is this very model."""
+    ask = state.ask
+    if ask is None or tuple(model.image_size) != tuple(ask.runtime.image_size):
+        return
+    prev = frame.prev_bev if model.version == ask.runtime.encoder_version else None
+    ask.recent.put(request_id, Frame(frame.images, frame.ego2img, frame.command, prev))
 
 
 async def plan(
@@ -147,7 +160,9 @@ async def plan(
         raise ApiError(
             422, "missing_ego_status", f"model {model_name} plans from the ego status: send ego_status"
         )
-    out, info, decode_s, prev, why = await _decode_and_run(state, model_name, meta, frames, t0)
+    out, info, decode_s, frame, why = await _decode_and_run(state, model_name, meta, frames, t0)
+    prev, rid = frame.prev_bev, uuid.uuid4().hex
+    keep_for_ask(state, model, rid, frame)
     state.metrics.queue.labels(model_name, "vision").observe(info.queue_s)
     state.metrics.inference.labels(model_name, "vision").observe(info.inference_s)
     state.metrics.planned(model_name, "vision")
@@ -158,7 +173,7 @@ async def plan(
     timing = Timing(decode_ms=decode_s * 1e3, queue_ms=info.queue_s * 1e3,
                     inference_ms=info.inference_s * 1e3, total_ms=total_s * 1e3)  # fmt: skip
     response = PlanResponse(
-        model=model_name, version=model.version, mode="vision", command=meta.command,
+        request_id=rid, model=model_name, version=model.version, mode="vision", command=meta.command,
         waypoints=[Waypoint(t=t, x=float(x), y=float(y)) for t, (x, y) in zip(times, traj, strict=True)],
         stream_id=meta.stream_id, used_previous_frame=prev is not None, previous_frame=why,
         batch_size=info.batch_size,

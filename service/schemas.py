@@ -18,7 +18,28 @@ EGO_STATUS_LIMITS = (50.0, 15.0, 2.0)
 PreviousFrame = Literal["fused", "no_stream", "not_temporal", "first_frame", "gap", "not_after_previous"]
 
 
-class PlanMeta(BaseModel):
+class RigMeta(BaseModel):
+    """The camera rig's projections, when it is not the default one (/plan and /ask)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    ego2img: list[list[list[float]]] | None = Field(
+        None, description="6 x 4 x 4 projections for the sent image size, in camera order (default: the rig)"
+    )
+
+    @field_validator("ego2img")
+    @classmethod
+    def _ego2img(cls, v):
+        if v is None:
+            return v
+        if len(v) != len(CAMERAS) or any(len(m) != 4 or any(len(r) != 4 for r in m) for m in v):
+            raise ValueError("ego2img must be 6 x 4 x 4")
+        if not all(math.isfinite(x) for m in v for r in m for x in r):
+            raise ValueError("ego2img must be finite")
+        return v
+
+
+class PlanMeta(RigMeta):
     """What accompanies the frames (the ``meta`` part of a multipart request)."""
 
     model_config = ConfigDict(extra="forbid")
@@ -36,9 +57,6 @@ class PlanMeta(BaseModel):
         description="seconds, monotonic per stream: the previous state is fused only when this frame "
         "follows it within the server's stream_max_gap_s (default 0.75 s; keyframes are 0.5 s apart)",
     )  # fmt: skip
-    ego2img: list[list[list[float]]] | None = Field(
-        None, description="6 x 4 x 4 projections for the sent image size, in camera order (default: the rig)"
-    )
 
     @field_validator("ego_status")
     @classmethod
@@ -50,17 +68,6 @@ class PlanMeta(BaseModel):
         for x, limit, name in zip(v, EGO_STATUS_LIMITS, ("speed", "acceleration", "yaw_rate"), strict=True):
             if not math.isfinite(x) or abs(x) > limit:
                 raise ValueError(f"ego_status {name} must be finite and within ±{limit}")
-        return v
-
-    @field_validator("ego2img")
-    @classmethod
-    def _ego2img(cls, v):
-        if v is None:
-            return v
-        if len(v) != len(CAMERAS) or any(len(m) != 4 or any(len(r) != 4 for r in m) for m in v):
-            raise ValueError("ego2img must be 6 x 4 x 4")
-        if not all(math.isfinite(x) for m in v for r in m for x in r):
-            raise ValueError("ego2img must be finite")
         return v
 
     @property
@@ -107,6 +114,7 @@ class MapElement(BaseModel):
 
 
 class PlanResponse(BaseModel):
+    request_id: str = Field(description="names this frame for /ask's frame_ref (while the server keeps it)")
     model: str
     version: str = Field(description="the served graph's version (name, step, sha256 prefix)")
     mode: Literal["vision", "dual"]
@@ -128,9 +136,20 @@ class PlanResponse(BaseModel):
     map: list[MapElement] | None = None
 
 
-class ModelCard(BaseModel):
+class Card(BaseModel):
+    """The fields OpenAI's model list has, so its client's ``models.list()`` reads ours."""
+
+    id: str = Field(description="the model's name: what ?model= and the chat API's model take")
+    object: Literal["model"] = "model"
+    created: int = Field(description="when this server loaded it (Unix seconds)")
+    owned_by: str = "dima-serve"
+    kind: Literal["planner", "mllm"]
     name: str
     version: str
+
+
+class ModelCard(Card):
+    kind: Literal["planner", "mllm"] = "planner"
     sha256: str
     cameras: list[str] = Field(description="camera order of the images")
     image_size: list[int] = Field(description="H, W the network sees (frames of any size are resized)")
@@ -140,3 +159,17 @@ class ModelCard(BaseModel):
     inputs: list[dict]
     outputs: list[dict]
     evaluation: dict | None = None
+
+
+class MLLMCard(Card):
+    kind: Literal["planner", "mllm"] = "mllm"
+    cameras: list[str] = Field(description="camera order of the images (the chat API's image_url order)")
+    image_size: list[int]
+    max_len: int = Field(description="positions the LM reads: scene, prompt and answer together")
+    max_new_tokens: int = Field(description="the most tokens this server generates for one answer")
+    endpoints: list[str]
+
+
+class ModelList(BaseModel):
+    object: Literal["list"] = "list"
+    data: list[ModelCard | MLLMCard]

@@ -53,3 +53,15 @@ class Settings(BaseSettings):
         10.0, gt=0, le=3600, description="after SIGTERM: how long in-flight requests may finish before exit"
     )
     warmup_runs: int = Field(3, ge=0, le=100, description="inference runs per model before ready")
+    ask: bool = Field(False, description="serve the MLLM on /ask and /v1/chat/completions (off: 404)")
+    ask_model: str = Field("mllm_tiny", description="the MLLM's folder (mllm/ graphs: python -m export.mllm)")
+    ask_threads: int = Field(
+        1, ge=1, le=16, description="questions answered at once, each on one core, in the MLLM's own pool"
+    )
+    ask_queue: int = Field(8, ge=1, le=1000, description="questions in at once (running, waiting); more: 503")
+    ask_max_new_tokens: int = Field(256, ge=1, le=4096, description="the most tokens a question may ask for")
+    ask_max_question_chars: int = Field(2000, ge=1, le=100_000, description="longer questions get 422")
+    ask_max_wait_ms: float = Field(10_000.0, gt=0, description="a question not started by then gets 504")
+    frame_cache: int = Field(
+        64, ge=0, le=100_000, description="recent /plan frames kept for /ask's frame_ref (with --ask true)"
+    )

@@ -12,8 +12,10 @@ import time
 from collections import defaultdict
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 from service.admission import Admission
+from service.ask_metrics import AskMetrics
 from service.batcher import MicroBatcher
 from service.decode import DecodeRate
 from service.metrics import SETTINGS_INFO, ServiceMetrics
@@ -21,6 +23,9 @@ from service.models import ModelLoadError, ServedModel, load_model
 from service.settings import Settings
 from service.stats import ModelStats
 from service.streams import StreamStates
+
+if TYPE_CHECKING:
+    from service.asking import AskEngine
 
 log = logging.getLogger("dima.service")
 
@@ -49,6 +54,9 @@ class AppState:
     draining: bool = False  # SIGTERM came: not ready, no new work (service.server)
     active: int = 0  # work requests (POST) in flight, counted by the intake middleware
     load_errors: dict[str, str] = field(default_factory=dict)  # model -> why it did not load
+    started: int = field(default_factory=lambda: int(time.time()))  # Unix seconds: /v1/models' "created"
+    ask: AskEngine | None = None  # the MLLM behind /ask, with --ask true
+    ask_error: str | None = None  # why it is not served, when asked for
     stats: dict[str, ModelStats] = field(
         default_factory=lambda: defaultdict(ModelStats)
     )  # Triton's statistics
@@ -80,14 +88,38 @@ class AppState:
             t = time.perf_counter()
             await loop.run_in_executor(self.inference, model.warmup, s.warmup_runs)
             frame_s = (time.perf_counter() - t) / max(1, s.warmup_runs) if s.warmup_runs else 0.05
+            if s.warmup_runs:  # once at the largest batch: ONNX Runtime's arena keeps its peak from the
+                # start, instead of growing in steps the first time load makes a large batch (soak: +11%)
+                await loop.run_in_executor(self.inference, model.warmup, 1, s.max_batch)
             self.admission[name] = Admission(s.queue_size, frame_s, decode_threads=s.decode_threads,
                                              bulk_slice=max(1, s.max_batch // 2))  # fmt: skip
             batcher = MicroBatcher(model.run_feed, self.inference, s.max_batch, s.max_batch_delay_ms / 1e3,
                                    on_batch=self._batch_observer(name))  # fmt: skip
             batcher.start()
             self.batchers[name] = batcher
+        if s.ask:
+            await self._start_ask(loop)
         self.ready = not self.load_errors
         self.metrics.ready.set(float(self.ready))
+
+    async def _start_ask(self, loop) -> None:
+        """Load and warm the MLLM (its own pool, one ONNX Runtime thread a graph); a failure keeps
+        /readyz false and /ask answering why."""
+        from service.asking import AskEngine  # here: asking imports this module
+        from service.mllm.runtime import MLLMLoadError, MLLMRuntime
+
+        s = self.settings
+        try:
+            rt = await loop.run_in_executor(None, MLLMRuntime, s.model_dir / s.ask_model, 1)
+            await loop.run_in_executor(None, rt.warmup)
+        except Exception as err:  # a missing or tampered file, or onnxruntime's own (a corrupt graph)
+            why = str(err) if isinstance(err, MLLMLoadError) else f"{type(err).__name__}: {err}"
+            self.load_errors[s.ask_model] = self.ask_error = f"MLLM {s.ask_model} did not load: {why}"
+            log.error("%s; /readyz stays false", self.ask_error)
+            return
+        self.ask = AskEngine(rt, s.ask_threads, s.ask_queue, s.frame_cache, s.ask_max_wait_ms / 1e3)
+        slots = self.ask.slots
+        self.metrics.ask = AskMetrics(self.metrics.registry, rt.name, lambda: (slots.running, slots.waiting))
 
     def begin_drain(self) -> None:
         self.draining, self.ready = True, False
@@ -113,3 +145,5 @@ class AppState:
         for pool in (self.inference, self.decoding, self.parsing):
             if pool is not None:
                 pool.shutdown(wait=False, cancel_futures=True)
+        if self.ask is not None:
+            self.ask.close()

@@ -84,6 +84,17 @@ def server(model_repo):
         yield s
 
 
+@pytest.fixture(scope="module")
+def ask_server(mllm_repo):
+    """The few-step MLLM behind /ask (bounds set low, so tests can cross them) beside its encoder's
+    planner."""
+    bounds = {"ask_max_new_tokens": 48, "ask_max_question_chars": 300, "frame_cache": 4}
+    settings = Settings(model_dir=mllm_repo, models=["tiny"], ask=True, ask_model="mllm", ort_threads=1,
+                        warmup_runs=1, **bounds)  # fmt: skip
+    with Server(settings) as s:
+        yield s
+
+
 def multipart(frame: dict[str, bytes], meta: dict) -> dict:
     """httpx ``files=`` for one request: a part per camera and the meta JSON."""
     import json

@@ -139,7 +139,7 @@ def test_request_level_refusals(server, scene_jpegs):
 def test_health_models_and_metrics(server, scene_jpegs):
     assert httpx.get(f"{server.url}/healthz").json() == {"status": "ok"}
     assert httpx.get(f"{server.url}/readyz").json()["ready"]
-    cards = {m["name"]: m for m in httpx.get(f"{server.url}/v1/models").json()["models"]}
+    cards = {m["id"]: m for m in httpx.get(f"{server.url}/v1/models").json()["data"]}
     assert set(cards) == {"tiny", "base"}
     assert cards["tiny"]["cameras"] == list(CAMERAS) and cards["tiny"]["image_size"] == [32, 48]
     assert cards["base"]["uses_ego_status"] and not cards["tiny"]["uses_ego_status"]

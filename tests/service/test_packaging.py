@@ -37,4 +37,10 @@ def test_dockerfile_matches_make_serve():
         for f in ("manifest.json", *listed):  # the graphs its manifest vouches for, int8 included
             assert f"artifacts/{name}/{f}" in docker
             assert (ROOT / "artifacts" / name / f).is_file(), f"artifacts/{name}/{f} is not in the repo"
+    mllm = Settings().ask_model  # what DIMA_ASK=true serves: the mllm/ folder its manifest vouches for
+    listed = json.loads((ROOT / "artifacts" / mllm / "manifest.json").read_text())["files"]
+    graphs = [f for f in listed if f.startswith("mllm/")]
+    assert "mllm/decoder.onnx" in graphs and f"COPY artifacts/{mllm}/mllm ./artifacts/{mllm}/mllm" in docker
+    assert f"artifacts/{mllm}/manifest.json" in docker and "checkpoint.pt" not in docker
+    assert all((ROOT / "artifacts" / mllm / f).is_file() for f in graphs)
     assert 'CMD ["dima-serve"]' in docker
