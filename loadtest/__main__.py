@@ -1,16 +1,19 @@
 """``python -m loadtest compare --models tiny,base --out DIR [--users 1,2,4,8] [--duration 30s]
-[--rate R] [--url URL] [--frames camera|model] [--smoke]``
+[--rate R] [--url URL] [--frames camera|model] [--smoke] [--ask]``
 
 Starts dima-serve with both models (unless ``--url``), warms each model up, then per model: a
 closed-loop sweep with Locust (N vehicles sending back to back, N from ``--users``) and an
 open-loop run at a constant arrival rate (default 70 % of the best closed-loop throughput, so
 the server is loaded but not overloaded). The runs never overlap: each waits until the server
 has nothing in flight, and ``/metrics`` is scraped around each one. Writes DIR/report.md,
-latency.png, timeline.png, results.json and requests.csv.
+latency.png, timeline.png, results.json and requests.csv. With ``--ask`` the server also serves
+the MLLM, and ``loadtest ask``'s runs follow (/ask alone, /plan alone, both): ask.md, ask.json
+and ask.png, and their tables at the end of report.md.
 """
 
 from __future__ import annotations
 
+import argparse
 import collections
 import secrets
 import shlex
@@ -23,7 +26,7 @@ from functools import partial
 import httpx
 from tqdm import tqdm
 
-from loadtest import cli, fuzz, overload, report, soak
+from loadtest import ask, cli, fuzz, overload, report, soak
 from loadtest.closedloop import run_locust
 from loadtest.frames import Bodies, camera_frames, load_keyframes, model_frames
 from loadtest.observe import CpuMeter, breakdown, machine, scrape, wait_idle
@@ -65,8 +68,9 @@ class Service:
     a full pipe would otherwise block the server mid-run."""
 
     def __init__(self, args):
+        extra = ["--ask", "true", "--ask_model", args.ask_model] if args.ask else []
         try:
-            self.proc, self.url = launch(args.model_dir, args.models, args.threads)
+            self.proc, self.url = launch(args.model_dir, args.models, args.threads, extra=extra)
         except RuntimeError as err:
             raise Refused(f"could not start dima-serve: {err}") from None
         self.settings = served_settings(self.url)
@@ -185,6 +189,17 @@ def _frames_desc(args, folder, bodies_bytes: int) -> str:
     )
 
 
+def _ask_runs(args, url: str, cameras, command: str) -> tuple:
+    """``loadtest ask``'s three runs on this server (it serves the MLLM: ``--ask``)."""
+    if "tiny" not in args.models:
+        raise Refused("--ask measures /plan of tiny beside /ask: include tiny in --models")
+    runs = argparse.Namespace(duration=args.open_duration, ask_rate=args.ask_rate, vehicles=args.vehicles,
+                              plan_rate=args.ask_plan_rate, tokens=args.ask_tokens)  # fmt: skip
+    if why := ask.check(runs):
+        raise Refused(why)
+    return ask.measure(url, Bodies(load_keyframes(cameras)), runs, command)
+
+
 def compare(args, argv: list[str]) -> int:
     _check_models(args)
     print(
@@ -222,6 +237,8 @@ def compare(args, argv: list[str]) -> int:
             }
             pid = service.proc.pid if service else None
             results["models"][name]["runs"] = _bench_model(args, url, pid, name, folder, samples)
+        if args.ask:
+            asked = _ask_runs(args, url, cameras, results["command"])
     except BaseException:
         if service and service.tail:
             print("dima-serve stderr (last lines):\n" + "".join(service.tail), file=sys.stderr)
@@ -248,6 +265,11 @@ def compare(args, argv: list[str]) -> int:
     }
     report.write_all(args.out, results, samples)
     print(f"wrote {args.out}/report.md, latency.png, timeline.png, results.json, requests.csv")
+    if args.ask:
+        ask.write(args.out, *asked)
+        with open(args.out / "report.md", "a") as f:
+            f.write("\n" + ask.report(asked[0]).replace("# /ask", "## /ask", 1))
+        print(f"wrote {args.out}/ask.md, ask.json, ask.png (and the /ask section of report.md)")
     return 0
 
 
@@ -261,6 +283,8 @@ def main(argv: list[str] | None = None) -> int:
             return overload.main(args)
         if args.cmd == "soak":
             return soak.main(args)
+        if args.cmd == "ask":
+            return ask.main(args)
         return compare(args, argv)
     except Refused as err:
         print(f"python -m loadtest: error: {err}", file=sys.stderr)

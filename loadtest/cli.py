@@ -8,7 +8,7 @@ import re
 from pathlib import Path
 from urllib.parse import urlsplit
 
-from loadtest import fuzz, overload, soak
+from loadtest import ask, fuzz, overload, soak
 
 SMOKE = {"users": [1, 2], "duration": 2.0, "open_duration": 2.0, "warmup": 2}
 DEFAULTS = {"users": [1, 2, 4, 8], "duration": 30.0, "warmup": 5}
@@ -119,9 +119,16 @@ def parser() -> argparse.ArgumentParser:
     c.add_argument("--scene", type=int, default=0, help="world scene whose keyframes are sent")
     c.add_argument("--out", type=Path, required=True, help="report folder")
     c.add_argument("--smoke", action="store_true", help="a few seconds in all, for tests")
+    c.add_argument("--ask", action="store_true", help="also serve the MLLM and run loadtest ask's three "
+                   "runs after the planners (ask.md beside report.md)")  # fmt: skip
+    c.add_argument("--ask-model", default="mllm_tiny", help="the MLLM's folder, with --ask")
+    c.add_argument("--ask-rate", type=positive(float), default=1.0, help="/ask questions per second")
+    c.add_argument("--ask-tokens", type=positive(int), default=32, help="max_new_tokens of each question")
+    c.add_argument("--ask-plan-rate", type=positive(float), default=6.0, help="/plan req/s of the mixed run")
     fuzz.add_parser(sub)
     overload.add_parser(sub)
     soak.add_parser(sub)
+    ask.add_parser(sub)
     return p
 
 

@@ -150,7 +150,8 @@ class Bodies:
     def __len__(self) -> int:
         return len(self.keyframes)
 
-    def body(self, k: int, stream_id: str) -> bytes:
-        meta = json.dumps(self.keyframes[k].meta | {"stream_id": stream_id}).encode()
-        tail = _part(self.boundary, "meta", "meta.json", "application/json", meta)
+    def body(self, k: int, stream_id: str, meta: dict | None = None) -> bytes:
+        """Keyframe k's request: its /plan meta with ``stream_id``, or ``meta`` as given (/ask)."""
+        fields = meta if meta is not None else self.keyframes[k].meta | {"stream_id": stream_id}
+        tail = _part(self.boundary, "meta", "meta.json", "application/json", json.dumps(fields).encode())
         return self._images[k] + tail + b"--" + self.boundary + b"--\r\n"

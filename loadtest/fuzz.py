@@ -123,6 +123,8 @@ def add_parser(sub) -> None:
     f.add_argument("--workers", type=int, default=2, help="schemathesis's concurrent clients")
     f.add_argument("--url", help="an already running service; default: start one here")
     f.add_argument("--model-dir", default="artifacts", help="for the service started here")
+    f.add_argument("--models", default="tiny,base", help="the planners it serves, comma-separated")
+    f.add_argument("--ask-model", help="also serve this MLLM (--ask true): /ask and the chat API fuzzed too")
 
 
 def main(args) -> int:
@@ -130,7 +132,10 @@ def main(args) -> int:
     if args.url is None:
         from pathlib import Path
 
-        proc, url = launch(Path(args.model_dir), ["tiny", "base"], 1)
+        mllm = getattr(args, "ask_model", None)
+        ask = [] if mllm is None else ["--ask", "true", "--ask_model", mllm]
+        models = getattr(args, "models", "tiny,base").split(",")
+        proc, url = launch(Path(args.model_dir), models, 1, extra=ask)
     else:
         url = args.url.rstrip("/")
     try:

@@ -103,3 +103,17 @@ groups:
         annotations:
           summary: "DiMA-serve refuses {{ $labels.endpoint }} requests with 503 queue_full"
           description: "{{ $value | humanize }} requests/s refused as queue_full over 5 minutes."
+
+      # /ask answers start slowly: questions queue behind each other in the MLLM's pool, or /plan
+      # load leaves it no core. 1 s is ten times the shipped MLLM's unloaded first token.
+      - alert: DimaAskTimeToFirstTokenHigh
+        expr: dima:ask_time_to_first_token_seconds:p95_1m > 1
+        for: 5m
+        labels:
+          severity: warning
+        annotations:
+          summary: "/ask time to first token of {{ $labels.model }} is over 1 s (p95)"
+          description: >-
+            p95 time to first token of {{ $labels.model }} is {{ $value | humanizeDuration }}: raise
+            ask_threads where cores are free, lower ask_queue so excess questions get 503 at once, or
+            add replicas.

@@ -65,3 +65,19 @@ groups:
         expr: vector(0.4)
         labels:
           model: base
+
+      # /ask and /v1/chat/completions (the MLLM, with --ask true): what LLM servers chart.
+      - record: dima:ask_time_to_first_token_seconds:p50_1m
+        expr: histogram_quantile(0.50, sum by (le, model) (rate(dima_ask_time_to_first_token_seconds_bucket[1m])))
+      - record: dima:ask_time_to_first_token_seconds:p95_1m
+        expr: histogram_quantile(0.95, sum by (le, model) (rate(dima_ask_time_to_first_token_seconds_bucket[1m])))
+      - record: dima:ask_time_to_first_token_seconds:p99_1m
+        expr: histogram_quantile(0.99, sum by (le, model) (rate(dima_ask_time_to_first_token_seconds_bucket[1m])))
+      - record: dima:ask_time_per_output_token_seconds:p50_1m
+        expr: histogram_quantile(0.50, sum by (le, model) (rate(dima_ask_time_per_output_token_seconds_bucket[1m])))
+      - record: dima:ask_time_per_output_token_seconds:p95_1m
+        expr: histogram_quantile(0.95, sum by (le, model) (rate(dima_ask_time_per_output_token_seconds_bucket[1m])))
+      - record: dima:ask_e2e_request_latency_seconds:p95_1m
+        expr: histogram_quantile(0.95, sum by (le, model) (rate(dima_ask_e2e_request_latency_seconds_bucket[1m])))
+      - record: dima:ask_generation_tokens:rate1m
+        expr: sum by (model) (rate(dima_ask_generation_tokens_total[1m]))

@@ -210,3 +210,28 @@ tests:
             exp_annotations:
               summary: "No DiMA-serve target is scraped"
               description: 'There has been no up{job="dima"} series for 5 minutes: check the scrape config.'
+
+  # /ask: mllm_tiny's first tokens come in (1 s, 2 s]: p95 1.95 s, over the 1 s bound.
+  - interval: 15s
+    input_series:
+      - series: 'dima_ask_time_to_first_token_seconds_bucket{model="mllm_tiny",le="1"}'
+        values: "0x40"
+      - series: 'dima_ask_time_to_first_token_seconds_bucket{model="mllm_tiny",le="2"}'
+        values: "0+4x40"
+      - series: 'dima_ask_time_to_first_token_seconds_bucket{model="mllm_tiny",le="+Inf"}'
+        values: "0+4x40"
+    alert_rule_test:
+      - alertname: DimaAskTimeToFirstTokenHigh
+        eval_time: 4m
+        exp_alerts: []  # not yet 5 minutes
+      - alertname: DimaAskTimeToFirstTokenHigh
+        eval_time: 7m
+        exp_alerts:
+          - exp_labels:
+              severity: warning
+              model: mllm_tiny
+            exp_annotations:
+              summary: "/ask time to first token of mllm_tiny is over 1 s (p95)"
+              description: >-
+                p95 time to first token of mllm_tiny is 1.95s: raise ask_threads where cores are free,
+                lower ask_queue so excess questions get 503 at once, or add replicas.

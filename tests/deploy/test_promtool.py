@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 import yaml  # PyYAML comes with uvicorn[standard]
 
+from service.ask_metrics import AskMetrics
 from service.metrics import ServiceMetrics
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -41,7 +42,9 @@ def rules() -> list[dict]:
 def exported_names() -> set[str]:
     """Sample names of every metric the service registers, read from its real registry."""
     suffixes = {"counter": ("_total",), "histogram": ("_bucket", "_sum", "_count"), "gauge": ("",)}
-    families = ServiceMetrics(dict, ["tiny"]).registry.collect()
+    metrics = ServiceMetrics(dict, ["tiny"])
+    AskMetrics(metrics.registry, "mllm_tiny", lambda: (0, 0))  # registered when --ask true serves the MLLM
+    families = metrics.registry.collect()
     return {f.name + s for f in families for s in suffixes[f.type]}
 
 
@@ -81,7 +84,7 @@ def test_config_scrapes_the_service_every_5s():
 def test_alerts_are_labelled_and_explained():
     alerts = [r for r in rules() if "alert" in r]
     assert {"DimaTargetDown", "DimaNotReady", "DimaRequestLatencyHigh", "DimaErrorRatioHigh",
-            "DimaQueueSaturated"} <= {a["alert"] for a in alerts}  # fmt: skip
+            "DimaQueueSaturated", "DimaAskTimeToFirstTokenHigh"} <= {a["alert"] for a in alerts}  # fmt: skip
     for a in alerts:
         assert a["labels"]["severity"] in {"critical", "warning", "info"}, a["alert"]
         assert a.get("for") and a["annotations"]["summary"] and a["annotations"]["description"], a["alert"]

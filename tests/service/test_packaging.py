@@ -20,6 +20,18 @@ def test_the_service_imports_without_torch():
     assert run.returncode == 0, run.stdout + run.stderr
 
 
+def test_the_mllm_answers_without_torch():
+    code = ("import sys, numpy as np; from pathlib import Path; from service.mllm.runtime import MLLMRuntime;"
+            " from service.mllm.generation import Generation; from model.mllm.sampling import Sampling; "
+            "from model.world.camera import CameraRig; rt = MLLMRuntime(Path('artifacts/mllm_tiny')); "
+            "h, w = rt.image_size; scene, _ = rt.scene(np.zeros((6, h, w, 3), np.uint8), "
+            "CameraRig.build(h, w).ego2img, 2, None); g = Generation(rt, scene, 'Is it safe?', Sampling(3)); "
+            "list(g); bad = [m for m in ('torch', 'transformers') if m in sys.modules]; "
+            "print(g.answer.tokens, bad); assert g.answer.tokens and not bad")  # fmt: skip
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
+    assert run.returncode == 0, run.stdout + run.stderr
+
+
 def test_dockerfile_matches_make_serve():
     docker = (ROOT / "Dockerfile").read_text()
     make = (ROOT / "Makefile").read_text()
