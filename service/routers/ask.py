@@ -20,6 +20,8 @@ from service.openapi import ASK_BODY, errors
 from service.routers.forms import b64_frames, content_form, read_json, read_multipart
 
 router = APIRouter(tags=["ask"], dependencies=[AuthDep])
+STREAMED = {200: {"content": {"text/event-stream": {"schema": {"type": "string"}}},
+                  "description": "the answer; with stream=true server-sent events: token events, then done"}}
 DEFAULT_TOKENS = 64  # an answer's length when the request names none (and the server allows it)
 
 
@@ -45,7 +47,7 @@ def _response(state, rid: str, meta: AskMeta, a: Answer, timing: dict) -> AskRes
 
 @router.post("/ask", summary="ask the MLLM about six camera frames (VQA)", response_model=AskResponse,
              response_model_exclude_none=True, openapi_extra=ASK_BODY,
-             responses=errors(401, 404, 413, 415, 422, 503, 504))  # fmt: skip
+             responses=STREAMED | errors(401, 404, 413, 415, 422, 503, 504))  # fmt: skip
 async def post_ask(request: Request, state: ReadyDep):
     t0 = getattr(request.state, "t0", None) or time.perf_counter()  # arrival, set at the door
     request.state.model = engine(state).runtime.name  # 404 here when no MLLM is served

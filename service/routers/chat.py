@@ -31,7 +31,7 @@ from service.chat_schemas import (
 from service.deps import AuthDep, ReadyDep
 from service.mllm.generation import Answer
 from service.openapi import errors
-from service.routers.ask import DEFAULT_TOKENS
+from service.routers.ask import DEFAULT_TOKENS, STREAMED
 from service.routers.forms import read_json
 from service.state import ApiError
 
@@ -70,7 +70,8 @@ def question_of(body: ChatRequest, default_tokens: int) -> Question:
 
 
 @router.post("/v1/chat/completions", summary="the MLLM in OpenAI's chat-completions form",
-             response_model=ChatCompletion, responses=errors(401, 404, 413, 415, 422, 503, 504))  # fmt: skip
+             response_model=ChatCompletion,
+             responses=STREAMED | errors(401, 404, 413, 415, 422, 503, 504))  # fmt: skip
 async def chat_completions(request: Request, state: ReadyDep):
     t0 = getattr(request.state, "t0", None) or time.perf_counter()  # arrival, set at the door
     rt = engine(state).runtime
