@@ -1,7 +1,7 @@
 """The torch-free MLLM (``export.mllm`` graphs run by ``service.mllm``) against PyTorch: greedy
 answers token for token identical to ``model.mllm.generate`` on val frames (fused with their
-previous keyframe, as ``model.ask`` encodes them), logits within ``LOGIT_TOL``; for the few-step
-MLLM of the tests and for the shipped ``artifacts/mllm_tiny``."""
+previous keyframe, as ``model.ask`` encodes them), and the prefill's logits within ``LOGIT_TOL``
+(1e-3); for the few-step MLLM of the tests and for the shipped ``artifacts/mllm_tiny``."""
 
 import json
 from pathlib import Path
@@ -14,6 +14,7 @@ from export.mllm import LOGIT_TOL
 from model.ask import encode_frame, frame_tensors
 from model.mllm.checkpoint import load_mllm
 from model.mllm.generate import generate
+from model.mllm.pointer import question_tags
 from model.mllm.sampling import Sampling
 from model.world.reader import WorldReader
 from service.mllm.generation import Generation
@@ -39,20 +40,29 @@ def runtime_scene(rt: MLLMRuntime, reader: WorldReader, i: int):
 
 
 def compare(checkpoint: Path, folder: Path, reader: WorldReader, frames: list[int], tokens: int) -> tuple:
-    """(answers compared, answers that differ) over every question of ``frames``."""
+    """(answers compared, answers that differ, the largest logit difference of the prefills) over
+    the first six questions of each of ``frames``."""
     mllm, tokenizer, _ = load_mllm(checkpoint)
     rt = MLLMRuntime(folder)
     compared = differ = 0
+    worst = 0.0
     for i in frames:
         beam = encode_frame(mllm, reader, i)
         scene = runtime_scene(rt, reader, i)
         for qa in reader.meta[i]["qa"][:6]:
-            ref = generate(mllm, beam, qa["question"], tokenizer, Sampling(tokens))
-            gen = Generation(rt, scene, qa["question"], Sampling(tokens))
+            q = qa["question"]
+            ref = generate(mllm, beam, q, tokenizer, Sampling(tokens))
+            gen = Generation(rt, scene, q, Sampling(tokens))
             list(gen)
             compared += 1
             differ += (gen.answer.tokens, gen.answer.text) != (ref["tokens"], ref["text"])
-    return compared, differ
+            with torch.no_grad():
+                prompt = mllm.lm.get_input_embeddings()(torch.tensor([rt.prompt_ids(q)]))
+                seq = torch.cat([mllm.prefix(beam, question_tags([q])), prompt], 1)
+                want = mllm.lm(inputs_embeds=seq).logits[0, -1].numpy()
+            got, _ = rt.decode(rt.prefill_embeds(scene, q, rt.prompt_ids(q)), rt.empty_cache())
+            worst = max(worst, float(np.abs(got - want).max()))
+    return compared, differ, worst
 
 
 def test_the_export_checks_itself_and_lists_its_files(mllm_repo):
@@ -67,8 +77,8 @@ def test_the_export_checks_itself_and_lists_its_files(mllm_repo):
 def test_greedy_answers_match_pytorch_on_val_frames(mllm_repo, mllm_run, make_world):
     reader = WorldReader(make_world("val", 30), "val")
     fused = [i for i in range(len(reader)) if reader.prev_index[i] >= 0][:3]
-    compared, differ = compare(mllm_run, mllm_repo / "mllm", reader, [0, *fused], tokens=16)
-    assert compared >= 12 and differ == 0
+    compared, differ, worst = compare(mllm_run, mllm_repo / "mllm", reader, [0, *fused], tokens=16)
+    assert compared >= 12 and differ == 0 and worst <= LOGIT_TOL
 
 
 def test_a_tampered_graph_is_refused(mllm_repo, tmp_path):
@@ -92,8 +102,8 @@ def test_the_shipped_mllm_answers_as_pytorch_does(make_world):
     reader = WorldReader(make_world("val", 20, size="96x160"), "val")
     fused = next(i for i in range(len(reader)) if reader.prev_index[i] >= 0)
     torch.set_num_threads(1)
-    compared, differ = compare(SHIPPED / "checkpoint.pt", SHIPPED, reader, [0, fused], tokens=24)
-    assert compared >= 6 and differ == 0
+    compared, differ, worst = compare(SHIPPED / "checkpoint.pt", SHIPPED, reader, [0, fused], tokens=24)
+    assert compared >= 6 and differ == 0 and worst <= LOGIT_TOL
 
 
 def test_the_decoder_takes_a_prefill_and_steps_alike(mllm_repo):
