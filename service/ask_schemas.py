@@ -15,7 +15,9 @@ FinishReason = Literal["stop", "length"]
 def stop_list(v: str | list[str] | None) -> list[str]:
     """``stop`` as a client may send it (one string, a list, or nothing) -> a list of at most 4
     non-empty strings, as OpenAI's API takes."""
-    stops = [] if v is None else [v] if isinstance(v, str) else list(v)
+    stops = [] if v is None else [v] if isinstance(v, str) else v
+    if not isinstance(stops, list) or not all(isinstance(s, str) for s in stops):
+        raise ValueError("stop takes a string or a list of strings")  # a ValueError is a 422, not a 500
     if len(stops) > 4 or any(not s or len(s) > 64 for s in stops):
         raise ValueError("stop takes at most 4 strings of 1 to 64 characters")
     return stops

@@ -90,6 +90,8 @@ BAD = [
     ("unknown field", {"question": QUESTION, "beam_width": 4}, 422, "bad_meta"),
     ("bad temperature", {"question": QUESTION, "temperature": -1}, 422, "bad_meta"),
     ("too many stop strings", {"question": QUESTION, "stop": ["a", "b", "c", "d", "e"]}, 422, "bad_meta"),
+    ("stop not strings", {"question": QUESTION, "stop": False}, 422, "bad_meta"),  # was a 500 (the fuzzer)
+    ("stop list not strings", {"question": QUESTION, "stop": [1, 2]}, 422, "bad_meta"),
     ("frames and a frame_ref", {"question": QUESTION, "frame_ref": "abc"}, 422, "frames_or_frame_ref"),
 ]
 

@@ -44,7 +44,8 @@ def test_sigterm_drains_in_flight_work_and_exits_within_the_grace(model_repo):
             assert httpx.get(f"{url}/readyz").json()["draining"] is True
             r = httpx.post(f"{url}/plan", json={}, timeout=5)
             assert r.status_code == 503 and r.json()["reason"] == "draining"
-            assert hog.result(timeout=30).status_code == 200  # admitted before the signal: answered
+            answer = hog.result(timeout=30)
+            assert answer.status_code == 200, answer.text  # admitted before the signal: answered
         proc.wait(timeout=GRACE_S + 10)  # the stalled upload does not hold the exit past the grace
         assert time.monotonic() - t0 < GRACE_S + 10
         stalled.close()
