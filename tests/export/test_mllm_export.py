@@ -96,7 +96,6 @@ def test_a_tampered_graph_is_refused(mllm_repo, tmp_path):
         MLLMRuntime(copy)
 
 
-@pytest.mark.skipif(not (SHIPPED / "mllm" / "generation.json").is_file(), reason="no exported mllm_tiny")
 def test_the_shipped_mllm_answers_as_pytorch_does(make_world):
     """The committed graphs against the committed checkpoint, on frames at its 96x160."""
     reader = WorldReader(make_world("val", 20, size="96x160"), "val")
