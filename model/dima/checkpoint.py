@@ -1,0 +1,68 @@
+"""DiMA checkpoints: stage 2's config, the MLLM's and the planner's configs, the tokenizer and all
+weights, so ``load_dima`` rebuilds the whole model alone; and the two checkpoints it ships as, a
+stage-1-format planner (what ``/plan``, ``model.evaluate`` and the ONNX export read) and an MLLM
+over the trained encoder (what ``model.evaluate_vqa`` and ``/ask`` read)."""
+
+from __future__ import annotations
+
+import os
+from dataclasses import replace
+from pathlib import Path
+
+import torch
+
+from model.checkpoint import save_checkpoint
+from model.config import PlannerConfig
+from model.dima.config import DiMAConfig
+from model.dima.model import DiMA
+from model.mllm.checkpoint import build_mllm, save_mllm, tokenizer_from, tokenizer_state
+from model.mllm.config import MLLMConfig
+
+
+def build_dima(cfg: DiMAConfig, mllm_cfg: MLLMConfig, planner_cfg: PlannerConfig, tokenizer) -> DiMA:
+    return DiMA(cfg, build_mllm(mllm_cfg, planner_cfg, tokenizer))
+
+
+def save_dima(path: Path, model: DiMA, tokenizer, step: int = 0, extra: dict | None = None) -> None:
+    """Write atomically; ``extra`` carries training state (optimiser, scheduler, RNG) and provenance."""
+    state = {
+        "arch": "dima",
+        "config": model.cfg.to_dict(),
+        "mllm_config": model.mllm.cfg.to_dict(),
+        "planner_config": model.planner.cfg.to_dict(),
+        "tokenizer": tokenizer_state(tokenizer, model.mllm.cfg),
+        "model": model.state_dict(),
+        "step": step,
+    } | (extra or {})
+    path = Path(path)
+    tmp = path.with_suffix(".tmp")
+    torch.save(state, tmp)
+    os.replace(tmp, path)
+
+
+def load_dima(path: str | Path, map_location: str = "cpu") -> tuple[DiMA, object, dict]:
+    """(model in eval mode, tokenizer, the raw checkpoint dict)."""
+    state = torch.load(path, map_location=map_location, weights_only=False)
+    mllm_cfg = MLLMConfig.from_dict(state["mllm_config"])
+    tokenizer = tokenizer_from(state, mllm_cfg)
+    model = build_dima(DiMAConfig.from_dict(state["config"]), mllm_cfg,
+                       PlannerConfig.from_dict(state["planner_config"]), tokenizer)  # fmt: skip
+    model.load_state_dict(state["model"])
+    return model.eval(), tokenizer, state
+
+
+def save_parts(
+    model: DiMA, tokenizer, step: int, planner_path: Path, mllm_path: Path | None, args=None
+) -> None:
+    """The vision planner as a stage-1 planner checkpoint named after the run (``dima_tiny``), and
+    the MLLM branch over the trained encoder (``dima_tiny`` 's MLLM) unless ``mllm_path`` is None."""
+    cfg = replace(model.planner.cfg, name=model.cfg.name)
+    save_checkpoint(Path(planner_path), cfg, model.planner, step=step, args=args)
+    if mllm_path is not None:
+        mllm = model.mllm
+        kept = mllm.cfg, mllm.planner_cfg
+        mllm.cfg, mllm.planner_cfg = replace(mllm.cfg, name=f"{model.cfg.name}_mllm"), cfg
+        try:
+            save_mllm(Path(mllm_path), mllm, tokenizer, step)
+        finally:
+            mllm.cfg, mllm.planner_cfg = kept

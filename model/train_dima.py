@@ -1,0 +1,189 @@
+"""Stage 2 of DiMA: the vision planner, its scene encoder and the MLLM trained together with every
+loss: ``python -m model.train_dima --init-from artifacts/tiny/checkpoint.pt --init-mllm
+artifacts/mllm_tiny/checkpoint.pt --data DIR --out DIR``.
+
+``--control`` trains the same planner from the same init on the same batches, steps and schedule
+with no MLLM at all ("tiny, stage 1 continued"): a gain counts only against it. ``--no-distill``,
+``--no-recon``, ``--no-future``, ``--no-edit``, ``--no-dual`` drop one task each (the ablation's
+rows). Stage 1's habits: a bar with the losses and samples/s, a JSONL log, atomic checkpoints with
+optimiser, scheduler, step and RNG (``--resume`` continues exactly), ``--device cuda``, DDP through
+``torchrun``. Future BEV targets are the stage-1 encoder's BEV tokens of t+1 and t+2, read from
+its BEAM cache (``model.mllm.cache``, written on first use), not two more encoder passes a sample.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import torch
+import torch.distributed as dist
+from torch.utils.data import DataLoader
+
+from model.checkpoint import config_from
+from model.criterion import Criterion
+from model.dima.checkpoint import build_dima, load_dima, save_dima
+from model.dima.config import DiMAConfig, DiMATasks
+from model.dima.criterion import DiMACriterion
+from model.dima.data import DiMADataset, make_collate
+from model.dima.step import dima_step
+from model.mllm.cache import BeamCache, ensure_cache
+from model.mllm.checkpoint import load_mllm
+from model.planner import upgrade_state_dict
+from model.train import build_optimizer, epoch_sampler, open_log, start_run, stop_requested
+from model.train_mllm import to_device
+
+TASKS = ("distill", "recon", "future", "edit", "dual")
+
+
+def parse(argv: list[str] | None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog="python -m model.train_dima", description=__doc__.split("\n")[0])
+    p.add_argument("--init-from", required=True, metavar="CKPT", help="the stage-1 planner to start from")
+    p.add_argument("--init-mllm", required=True, metavar="CKPT", help="the MLLM to start from")
+    p.add_argument("--data", required=True, help="dataset folder written by `python -m model.world generate`")
+    p.add_argument("--out", required=True, help="run folder: checkpoint.pt, metrics.jsonl")
+    p.add_argument("--name", default=None, help="what the shipped planner is called (default dima_<size>)")
+    p.add_argument("--control", action="store_true", help="no MLLM: stage 1 continued, the control")
+    for task in TASKS:
+        p.add_argument(f"--no-{task}", action="store_true", help=f"leave out the {task} task")
+    p.add_argument("--mask-ratio", type=float, default=DiMAConfig.mask_ratio)
+    p.add_argument("--max-text", type=int, default=96, help="prompt + answer tokens kept per sequence")
+    p.add_argument("--steps", type=int, default=4000)
+    p.add_argument("--batch-size", type=int, default=8)
+    p.add_argument("--lr", type=float, default=2e-4)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--workers", type=int, default=1, help="data-loading processes")
+    p.add_argument("--checkpoint-minutes", type=float, default=5.0)
+    p.add_argument("--resume", action="store_true")
+    p.add_argument("--minutes", type=float, default=None, help="stop (with a checkpoint) after this long")
+    p.add_argument("--stop-at", type=int, default=None, help="stop (with a checkpoint) at this step")
+    return p.parse_args(argv)
+
+
+def stage2_config(args, size: str) -> DiMAConfig:
+    if args.control:
+        tasks = DiMATasks.control()
+    else:
+        tasks = DiMATasks(**{t: not getattr(args, f"no_{t}") for t in TASKS})
+    name = args.name or (f"{size}_control" if args.control else f"dima_{size}")
+    return DiMAConfig(name=name, mask_ratio=args.mask_ratio, tasks=tasks)
+
+
+def setup(args, ckpt: Path):
+    """(model, tokenizer, checkpoint state or None): the run's own model when resuming, else the
+    MLLM of ``--init-mllm`` over the planner of ``--init-from``."""
+    if args.resume and ckpt.exists():
+        return load_dima(ckpt)
+    mllm, tokenizer, _ = load_mllm(args.init_mllm)
+    planner_state = torch.load(args.init_from, map_location="cpu", weights_only=False)
+    planner_cfg = config_from(planner_state)
+    if planner_cfg.to_dict() | {"name": ""} != mllm.planner_cfg.to_dict() | {"name": ""}:
+        raise ValueError(f"{args.init_mllm} reads another encoder than {args.init_from}")
+    model = build_dima(stage2_config(args, planner_cfg.name), mllm.cfg, planner_cfg, tokenizer)
+    model.mllm.load_state_dict(mllm.state_dict())
+    model.planner.load_state_dict(upgrade_state_dict(planner_state["model"]))
+    return model, tokenizer, None
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse(argv)
+    distributed, rank, out_dir, ckpt = start_run(args)
+    if ckpt.exists() and not args.resume:
+        print(f"{ckpt} exists: pass --resume to continue it, or choose another --out", file=sys.stderr)
+        return 2
+    for path, flag in ((args.init_from, "--init-from"), (args.init_mllm, "--init-mllm")):
+        if not Path(path).is_file():
+            print(f"{flag}: no checkpoint at {path}", file=sys.stderr)
+            return 2
+    torch.manual_seed(args.seed + rank)
+    try:
+        model, tokenizer, state = setup(args, ckpt)
+        tasks = model.cfg.tasks
+        cache = BeamCache(ensure_cache(args.init_from, args.data, "train")) if tasks.future else None
+        data = DiMADataset(args.data, "train", tokenizer, args.max_text, cache, args.seed)
+    except (FileNotFoundError, ValueError) as err:
+        print(err, file=sys.stderr)
+        return 2
+    crit = DiMACriterion(model.cfg, Criterion(model.planner.cfg), model.mllm.cfg)
+    model = model.to(args.device)
+    opt, sched = build_optimizer(model, args.lr, args.steps)
+    step = 0
+    if state is not None:
+        opt.load_state_dict(state["optimizer"])
+        sched.load_state_dict(state["scheduler"])
+        torch.set_rng_state(state["rng"])
+        step = state["step"]
+    world = dist.get_world_size() if distributed else 1
+    per_epoch = len(data) // (args.batch_size * world)
+    if per_epoch == 0:
+        print(f"{len(data)} samples are fewer than one batch of {args.batch_size}", file=sys.stderr)
+        return 2
+    collate = make_collate(tokenizer.pad_token_id)
+    ddp = model
+    if distributed:  # find_unused_parameters: the control, and a run without a task, leave heads idle
+        ddp = torch.nn.parallel.DistributedDataParallel(model, find_unused_parameters=True)
+    core = ddp.module if distributed else ddp
+    provenance = {"init_from": str(args.init_from), "init_mllm": str(args.init_mllm), "args": vars(args)}
+
+    log = open_log(out_dir / "metrics.jsonl", step, rank)
+    bar = None
+    if rank == 0:
+        from tqdm import tqdm
+
+        bar = tqdm(total=args.steps, initial=step, unit="step", smoothing=0.05, desc=model.cfg.name)
+    gen = torch.Generator()  # drops and masks: reseeded per step, so a resumed run draws the same
+    start = last_save = t0 = time.time()
+    stop_at = min(args.steps, args.stop_at or args.steps)
+    model.train()
+    while step < stop_at:
+        epoch = step // per_epoch
+        data.epoch = epoch
+        skip = 0 if distributed else (step % per_epoch) * args.batch_size
+        loader = DataLoader(data, batch_size=args.batch_size, num_workers=args.workers, collate_fn=collate,
+                            sampler=epoch_sampler(data, args.seed, epoch, skip, distributed),
+                            drop_last=True)  # fmt: skip
+        for batch in loader:
+            batch = to_device(batch, args.device)
+            gen.manual_seed((args.seed * 1009 + rank) * 1_000_003 + step)
+            losses = dima_step(core, crit, batch, gen)
+            loss = crit.total(losses)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
+            opt.step()
+            sched.step()
+            step += 1
+            if rank == 0:
+                rate = args.batch_size * world / max(time.time() - t0, 1e-6)
+                t0 = time.time()
+                shown = {k: f"{losses[k].item():.3f}" for k in ("plan_l1", "lm_ce", "distill") if k in losses}
+                bar.set_postfix(loss=f"{loss.item():.3f}", **shown, samples_s=f"{rate:.1f}")
+                bar.update(1)
+                if step % 20 == 0 or step in (1, stop_at):
+                    row = {"step": step, "loss": loss.item(), "lr": sched.get_last_lr()[0]}
+                    log.write(json.dumps(row | {k: v.item() for k, v in losses.items()}) + "\n")
+                    log.flush()
+            late = args.minutes is not None and time.time() - start > 60 * args.minutes
+            if args.minutes is not None and stop_requested(late, distributed):
+                stop_at = step
+            if rank == 0 and (time.time() - last_save > 60 * args.checkpoint_minutes or step == stop_at):
+                extra = {"optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
+                         "rng": torch.get_rng_state()} | provenance  # fmt: skip
+                save_dima(ckpt, model, tokenizer, step, extra)
+                last_save = time.time()
+            if step >= stop_at or step % per_epoch == 0:
+                break
+    if bar is not None:
+        bar.close()
+    log.close()
+    if distributed:
+        dist.destroy_process_group()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,81 @@
+"""Stage 2's trainer end to end on a small world: every task runs and its losses are finite, the
+control trains the planner alone, a resumed run reproduces the next step, and the parts ship."""
+
+import json
+
+import pytest
+import torch
+
+from model.checkpoint import load_model
+from model.dima.checkpoint import load_dima, save_parts
+from model.mllm.checkpoint import load_mllm
+from model.planner import Planner
+from model.train_dima import main
+
+ALL = {"plan_l1", "lm_ce", "llm_plan_l1", "distill", "future", "recon", "edit_plan", "edit_ce", "dual_plan"}
+
+
+def run(tmp_path, world, encoder, mllm, name, *extra):
+    out = tmp_path / name
+    args = ["--init-from", str(encoder), "--init-mllm", str(mllm), "--data", str(world), "--out", str(out),
+            "--batch-size", "2", "--workers", "0", "--steps", "2", *extra]  # fmt: skip
+    assert main(args) == 0
+    return out
+
+
+def logged(out) -> list[dict]:
+    return [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+
+
+def test_every_task_trains(tmp_path, mllm_world, encoder_ckpt, mllm_run):
+    out = run(tmp_path, mllm_world, encoder_ckpt, mllm_run, "dima")
+    rows = logged(out)
+    assert [r["step"] for r in rows] == [1, 2]
+    assert set(rows[-1]) >= ALL and all(torch.isfinite(torch.tensor(rows[-1][k])) for k in ALL)
+    model, _, state = load_dima(out / "checkpoint.pt")
+    assert state["step"] == 2 and model.cfg.tasks.edit and model.cfg.name == "dima_tiny"
+
+
+def test_control_trains_the_planner_alone(tmp_path, mllm_world, encoder_ckpt, mllm_run):
+    out = run(tmp_path, mllm_world, encoder_ckpt, mllm_run, "control", "--control")
+    row = logged(out)[-1]
+    assert "plan_l1" in row and not (ALL - {"plan_l1"}) & set(row)
+    model, _, _ = load_dima(out / "checkpoint.pt")
+    start, _, _ = load_mllm(mllm_run)
+    lm = dict(model.mllm.lm.named_parameters())
+    assert all(torch.equal(p, lm[k]) for k, p in start.lm.named_parameters())  # the MLLM never moved
+    planner, _ = load_model(encoder_ckpt)
+    moved = [not torch.equal(p, planner.state_dict()[k]) for k, p in model.planner.state_dict().items()
+             if p.dtype.is_floating_point]  # fmt: skip
+    assert any(moved)
+    assert model.cfg.name == "tiny_control"
+
+
+def test_resume_reproduces_the_next_step(tmp_path, mllm_world, encoder_ckpt, mllm_run):
+    straight = run(tmp_path, mllm_world, encoder_ckpt, mllm_run, "straight")
+    stopped = run(tmp_path, mllm_world, encoder_ckpt, mllm_run, "stopped", "--stop-at", "1")
+    assert load_dima(stopped / "checkpoint.pt")[2]["step"] == 1
+    run(tmp_path, mllm_world, encoder_ckpt, mllm_run, "stopped", "--resume")
+    a, b = logged(straight)[-1], logged(stopped)[-1]
+    assert b["step"] == 2 and b["loss"] == pytest.approx(a["loss"], rel=1e-5)
+    wa = load_dima(straight / "checkpoint.pt")[0].state_dict()
+    wb = load_dima(stopped / "checkpoint.pt")[0].state_dict()
+    assert all(torch.allclose(wa[k], wb[k], atol=1e-6) for k in wa)
+
+
+def test_the_parts_ship_as_a_planner_and_an_mllm(tmp_path, mllm_world, encoder_ckpt, mllm_run):
+    out = run(tmp_path, mllm_world, encoder_ckpt, mllm_run, "ship", "--no-edit", "--no-recon")
+    model, tokenizer, state = load_dima(out / "checkpoint.pt")
+    save_parts(model, tokenizer, state["step"], tmp_path / "planner.pt", tmp_path / "mllm.pt")
+    planner, pstate = load_model(tmp_path / "planner.pt")
+    assert isinstance(planner, Planner) and pstate["config"]["name"] == "dima_tiny"
+    mllm, _, _ = load_mllm(tmp_path / "mllm.pt")
+    for k, v in model.planner.state_dict().items():
+        assert torch.equal(planner.state_dict()[k], v) and torch.equal(mllm.planner.state_dict()[k], v)
+    assert model.mllm.cfg.name != "dima_tiny_mllm"  # shipping left the live model as it was
+
+
+def test_bad_paths_exit_2(tmp_path, mllm_world, encoder_ckpt):
+    args = ["--init-from", str(encoder_ckpt), "--init-mllm", str(tmp_path / "none.pt"),
+            "--data", str(mllm_world), "--out", str(tmp_path / "x")]  # fmt: skip
+    assert main(args) == 2
