@@ -73,6 +73,15 @@ class DecoderStep(nn.Module):
                 ) -> tuple[Tensor, Tensor, Tensor]:  # fmt: skip
         """inputs_embeds [B, T, H]; past_key, past_value [L, B, kv_heads, P, D] (P may be 0).
         Returns logits [B, T, V], present_key and present_value [L, B, kv_heads, P + T, D]."""
+        h, keys, values = self.layers(inputs_embeds, past_key, past_value)
+        logits = self.lm.lm_head(self.body.norm(h))
+        return logits, torch.stack(keys), torch.stack(values)
+
+    def layers(self, inputs_embeds: Tensor, past_key: Tensor, past_value: Tensor, upto: int | None = None
+               ) -> tuple[Tensor, list[Tensor], list[Tensor]]:  # fmt: skip
+        """The first ``upto`` decoder layers (all by default) over the new positions: their output
+        [B, T, H] (before the final norm) and each layer's keys and values [B, kv_heads, P + T, D].
+        ``upto`` = layers - 1 gives the penultimate hidden states, what the task heads read."""
         b, t, _ = inputs_embeds.shape
         p = past_key.shape[3]
         pos = torch.arange(t, device=inputs_embeds.device) + p  # absolute positions of the new tokens
@@ -80,7 +89,7 @@ class DecoderStep(nn.Module):
         # query i (at p + i) sees every key j <= p + i: all the past and the new ones up to itself
         allowed = torch.arange(p + t, device=pos.device).unsqueeze(0) <= pos.unsqueeze(1)  # [T, P + T]
         h, keys, values = inputs_embeds, [], []
-        for i, layer in enumerate(self.body.layers):
+        for i, layer in enumerate(self.body.layers[:upto]):
             attn = layer.self_attn
             x = layer.input_layernorm(h)
             q = attn.q_proj(x).view(b, t, -1, attn.head_dim).transpose(1, 2)  # [B, heads, T, D]
@@ -95,8 +104,7 @@ class DecoderStep(nn.Module):
             out = nn.functional.scaled_dot_product_attention(q, k, v, attn_mask=allowed, scale=attn.scaling)
             h = h + attn.o_proj(out.transpose(1, 2).reshape(b, t, -1))  # [B, T, heads * D]
             h = h + layer.mlp(layer.post_attention_layernorm(h))
-        logits = self.lm.lm_head(self.body.norm(h))
-        return logits, torch.stack(keys), torch.stack(values)
+        return h, keys, values
 
 
 def cache_shape(lm: nn.Module, batch: int, past: int) -> tuple[int, int, int, int, int]:

@@ -90,6 +90,19 @@ def mllm_run(mllm_world, encoder_ckpt, tmp_path_factory):
 
 
 @pytest.fixture(scope="session")
+def dima_run(mllm_world, encoder_ckpt, mllm_run, tmp_path_factory):
+    """Stage 2 trained for two steps with every task, from the random encoder and the few-step
+    MLLM: its checkpoint.pt."""
+    from model.train_dima import main
+
+    out = tmp_path_factory.mktemp("dima")
+    args = ["--init-from", str(encoder_ckpt), "--init-mllm", str(mllm_run), "--data", str(mllm_world),
+            "--out", str(out), "--batch-size", "2", "--workers", "0", "--steps", "2"]  # fmt: skip
+    assert main(args) == 0
+    return out / "checkpoint.pt"
+
+
+@pytest.fixture(scope="session")
 def mllm_repo(mllm_run, encoder_ckpt, tmp_path_factory):
     """A model repository serving the few-step MLLM: ``tiny`` (its encoder, exported with
     ``python -m export``) and ``mllm`` (shipped, then exported with ``python -m export.mllm``)."""

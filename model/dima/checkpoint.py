@@ -66,3 +66,30 @@ def save_parts(
             save_mllm(Path(mllm_path), mllm, tokenizer, step)
         finally:
             mllm.cfg, mllm.planner_cfg = kept
+
+
+def main(argv: list[str] | None = None) -> int:
+    import argparse
+    import sys
+
+    what = "Split a DiMA checkpoint into the planner and the MLLM it ships as."
+    p = argparse.ArgumentParser(prog="python -m model.dima.checkpoint", description=what)
+    p.add_argument("src", help="a stage-2 checkpoint.pt (model.train_dima)")
+    p.add_argument("--planner", required=True, help="where the planner checkpoint goes")
+    p.add_argument("--mllm", help="where the MLLM checkpoint goes (none: the planner alone)")
+    args = p.parse_args(argv)
+    if not Path(args.src).is_file():
+        print(f"no checkpoint at {args.src}", file=sys.stderr)
+        return 2
+    model, tokenizer, state = load_dima(args.src)
+    Path(args.planner).parent.mkdir(parents=True, exist_ok=True)
+    save_parts(model, tokenizer, state["step"], Path(args.planner), args.mllm and Path(args.mllm),
+               {"stage2": state.get("args", {}), "init_from": state.get("init_from")})  # fmt: skip
+    print(
+        f"{args.planner}: {model.cfg.name} at step {state['step']}" + (f"; {args.mllm}" if args.mllm else "")
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
