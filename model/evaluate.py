@@ -6,6 +6,13 @@ targeted split, and the long-tail ones), each beside constant velocity and, give
 the ego-status MLP. A planner is run as it is served: each scene streamed frame by frame, every
 frame fusing the previous frame's BEV (none for the first). ``--blank-cameras`` feeds black
 images: the gap it opens shows how much the planner plans from what it sees.
+
+The headline split is the split less its zero-shot frames, the zero-shot split beside it: L2 and
+exact collision (standardized) with 95% intervals over scenes, the reaction split (does the plan
+slow where the expert does) and each method's paired L2 change against constant velocity. The
+VAD-protocol tables use VAD's collision, the standardized ones the exact one (``model.metrics``).
+The JSON also holds each frame's values (``model.frame_values``), so that ``model.results`` can
+pair methods of different reports over the same scenes.
 """
 
 from __future__ import annotations
@@ -21,10 +28,22 @@ from tqdm import tqdm
 
 from model.admlp import ADMLP
 from model.checkpoint import load_model
-from model.metrics import PROTOCOLS, agent_boxes_future, constant_velocity, metric_table, planning_metrics
+from model.frame_values import (
+    Truth,
+    frame_record,
+    headline_stats,
+    pack,
+    reaction_stats,
+    step_values,
+    table_row,
+    truth,
+    unpack,
+)
+from model.metrics import PROTOCOLS, constant_velocity, metric_table
 from model.odometry import motion_target
 from model.perception_metrics import PerceptionMeter
 from model.planner import Planner
+from model.report_tables import headline_table, paired_lines, reaction_table, scenario_mix
 from model.world.classes import TAGS, ZERO_SHOT
 from model.world.reader import WorldReader
 
@@ -129,27 +148,64 @@ def subsets(reader: WorldReader, split: str) -> dict[str, np.ndarray]:
     return out
 
 
-def evaluate(predictions: dict[str, np.ndarray], labels: dict, groups: dict[str, np.ndarray]) -> dict:
-    """{subset: {"samples": n, protocol: {method: planning_metrics}}} for every prediction set."""
-    boxes = agent_boxes_future(labels["agent_boxes"], labels["agent_future"])
-    fmask = labels["agent_future_mask"] & labels["agent_mask"][..., None]
+def score(predictions: dict[str, np.ndarray], labels: dict) -> tuple[Truth, dict[str, dict]]:
+    """The ground truth and each method's per-step values (``model.frame_values``), computed once
+    over the whole split: every subset and protocol is a summary of them."""
+    t = truth(labels)
+    return t, {method: step_values(pred, t) for method, pred in predictions.items()}
+
+
+def evaluate(
+    predictions: dict[str, np.ndarray],
+    labels: dict,
+    groups: dict[str, np.ndarray],
+    scenes: np.ndarray | None = None,
+    scenarios: np.ndarray | None = None,
+    scored: tuple[Truth, dict[str, dict]] | None = None,
+) -> dict:
+    """{subset: {"samples": n, protocol: {method: planning_metrics}, "reaction": {method:
+    reaction_stats}}} for every prediction set; given the frames' ``scenes`` [N], also
+    "intervals" ({method: headline_stats}); given their ``scenarios`` [N], the subset's
+    "scenarios" mix. ``scored`` is ``score(predictions, labels)`` where already computed."""
+    t, values = scored or score(predictions, labels)
     results = {}
     for name, idx in groups.items():
         row: dict = {"samples": len(idx)}
         for protocol in PROTOCOLS:
-            row[protocol] = {
-                method: planning_metrics(
-                    pred[idx],
-                    labels["ego_future"][idx],
-                    labels["ego_future_mask"][idx],
-                    boxes[idx],
-                    fmask[idx],
-                    protocol,
-                )  # fmt: skip
-                for method, pred in predictions.items()
-            }
+            row[protocol] = {m: table_row(v, t, idx, protocol) for m, v in values.items()}
+        row["reaction"] = {m: reaction_stats(v["reacts"], t.reaction, idx, scenes) for m, v in values.items()}
+        if scenes is not None:
+            row["intervals"] = {m: headline_stats(frame_record(v, t), scenes, idx) for m, v in values.items()}
+        if scenarios is not None:
+            names, counts = np.unique(np.asarray(scenarios)[idx], return_counts=True)
+            row["scenarios"] = {str(n): int(c) for n, c in zip(names, counts, strict=True)}
         results[name] = row
     return results
+
+
+def per_frame(scored: tuple[Truth, dict[str, dict]], scenes: np.ndarray, groups: dict, split: str) -> dict:
+    """The report's per-frame block: each frame's scene, whether it is on the reaction split, the
+    subsets' frame indices (all but the whole split, which is every frame) and each method's
+    ``frame_values.FIELDS``."""
+    t, values = scored
+    return {
+        "scene": [int(s) for s in scenes],
+        "reaction_split": [int(r) for r in t.reaction],
+        "subsets": {name: [int(i) for i in idx] for name, idx in groups.items() if name != split},
+        "methods": {m: pack(frame_record(v, t)) for m, v in values.items()},
+    }
+
+
+def dumps(obj, indent: int = 1, level: int = 0) -> str:
+    """JSON as ``json.dumps(obj, indent=indent)``, but each list of plain values on one line:
+    the per-frame lists would otherwise take a line per number."""
+    pad, inner = " " * indent * level, " " * indent * (level + 1)
+    if isinstance(obj, dict) and obj:
+        items = [f"{inner}{json.dumps(str(k))}: {dumps(v, indent, level + 1)}" for k, v in obj.items()]
+        return "{\n" + ",\n".join(items) + f"\n{pad}}}"
+    if isinstance(obj, list | tuple) and any(isinstance(v, dict | list | tuple) for v in obj):
+        return "[\n" + ",\n".join(inner + dumps(v, indent, level + 1) for v in obj) + f"\n{pad}]"
+    return json.dumps(obj, separators=(",", ":")) if isinstance(obj, list | tuple) else json.dumps(obj)
 
 
 def odometry_errors(motion: np.ndarray, labels: dict) -> dict | None:
@@ -166,13 +222,63 @@ def odometry_errors(motion: np.ndarray, labels: dict) -> dict | None:
     return {"frames": int(seen.sum()), "arc_m": stats(err[:, 0]), "yaw_rad": stats(err[:, 1])}
 
 
-def markdown(results: dict, title: str) -> str:
+def headline_name(results: dict) -> tuple[str, list[str]]:
+    """The headline subset (the split less zero-shot where it has zero-shot frames, DESIGN §5) and
+    the zero-shot subsets reported beside it."""
+    split = next(iter(results))
+    beside = [tag for tag in ZERO_SHOT if tag in results]
+    return (f"{split} less zero-shot" if f"{split} less zero-shot" in results else split), beside
+
+
+def markdown(results: dict, title: str, paired: str = "") -> str:
+    """The headline (with intervals, where the results hold them) and the reaction split, then
+    both protocols' tables on every subset; ``paired`` is a block of ``paired_lines``."""
     parts = [f"# {title}\n"]
+    split = next(iter(results))
+    headline, beside = headline_name(results)
+    methods = list(results[split]["standard"])
+    if any("intervals" in results[s] for s in (headline, *beside)):
+        rows = {m: {s: {k: results[s].get(k, {}).get(m) for k in ("intervals", "reaction")}
+                    for s in (headline, *beside)} for m in methods}  # fmt: skip
+        samples = {s: results[s]["samples"] for s in (headline, *beside)}
+        parts.append(f"\n## Headline: {headline}, {', '.join(beside) or 'no zero-shot split'} beside it\n\n"
+                     "Standardized L2 and exact collision, 95% intervals over scenes:\n\n")  # fmt: skip
+        parts.append(headline_table(rows, headline, beside, samples))
+        if mix := results[headline].get("scenarios"):
+            parts.append(f"\nScenario mix of {headline}: {scenario_mix(mix)}\n")
+    if paired:
+        parts.append(f"\nL2 Ave_all against {CV} on {headline} (relative change, 95% interval):\n\n{paired}")
+    reaction_subsets = list(dict.fromkeys([split, headline]))
+    if all("reaction" in results[s] for s in reaction_subsets):
+        rows = {m: {s: results[s]["reaction"][m] for s in reaction_subsets} for m in methods}
+        parts.append(
+            "\nReaction split (the expert's 3 s distance at least 1 m shorter than constant "
+            "velocity's): share (%) of plans that shorten as much, 95% interval over scenes:\n\n"
+        )
+        parts.append(reaction_table(rows, reaction_subsets))
     for name, row in results.items():
         for protocol in PROTOCOLS:
             parts.append(f"\n## {name} ({row['samples']} samples), {protocol} protocol\n\n")
             parts.append(metric_table(row[protocol], protocol))
     return "".join(parts)
+
+
+def perception_text(p: dict) -> str:
+    """The perception meter's summary as a few lines; n/a where nothing was predicted."""
+
+    def f(v) -> str:
+        return "n/a" if v is None else f"{v:.2f}"
+
+    chamfer = "n/a" if p["map_chamfer_m"] is None else f"{p['map_chamfer_m']:.2f} m"
+    text = (f"\nPerception heads (score >= 0.3): agents precision {f(p['agent_precision'])}, recall "
+            f"{f(p['agent_recall'])} (within 2 m, same class); map Chamfer {chamfer}, recall "
+            f"{f(p['map_recall'])} (within 1.5 m)\n")  # fmt: skip
+    if per := p.get("per_class"):
+        text += "\n| Agent class | Precision | Recall | Detections | Labelled |\n|---|---:|---:|---:|---:|\n"
+        for name, c in per.items():
+            text += f"| {name} | {f(c['precision'])} | {f(c['recall'])} | {c['detections']} | {c['agents']} |"
+            text += "\n"
+    return text
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -214,19 +320,24 @@ def main(argv: list[str] | None = None) -> int:
     predictions[name] = predict_planner(
         model, reader, labels, args.batch_size, args.blank_cameras, meter, motion
     )
-    results = evaluate(predictions, labels, subsets(reader, args.split))
+    groups = subsets(reader, args.split)
+    scenes = np.array([m["scene"] for m in reader.meta])
+    scenarios = np.array([m["scenario"] for m in reader.meta])
+    scored = score(predictions, labels)
+    results = evaluate(predictions, labels, groups, scenes, scenarios, scored)
+    frames = per_frame(scored, scenes, groups, args.split)
     perception = meter.summary()
     report = {
         "model": model.cfg.name, "checkpoint": str(args.checkpoint), "step": state.get("step"),
         "split": args.split, "blank_cameras": args.blank_cameras, "image_size": list(reader.image_size),
         "results": results, "perception": perception, "odometry": odometry_errors(motion, labels),
+        "per_frame": frames,
     }  # fmt: skip
-    text = markdown(results, f"{name}, {args.split} split, step {state.get('step')}")
-    shown = {k: "n/a" if v is None else f"{v:.2f}" for k, v in perception.items()}  # n/a: none predicted
-    shown["map_chamfer_m"] += "" if perception["map_chamfer_m"] is None else " m"
-    text += ("\nPerception heads (score >= 0.3): agents precision {agent_precision}, recall "
-             "{agent_recall} (within 2 m, same class); map Chamfer {map_chamfer_m}, recall "
-             "{map_recall} (within 1.5 m)\n").format(**shown)  # fmt: skip
+    headline, _ = headline_name(results)
+    records = {m: unpack(r) for m, r in frames["methods"].items()}
+    paired = paired_lines(records, scenes, groups[headline], CV)
+    text = markdown(results, f"{name}, {args.split} split, step {state.get('step')}", paired)
+    text += perception_text(perception)
     if (odo := report["odometry"]) is not None:
         text += (f"Odometry ({odo['frames']} frames with a previous one): arc error median "
                  f"{odo['arc_m']['median']:.2f} m, 90th percentile {odo['arc_m']['p90']:.2f} m; "
@@ -235,7 +346,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.markdown:
         Path(args.markdown).write_text(text)
     if args.json:
-        Path(args.json).write_text(json.dumps(report, indent=1) + "\n")
+        Path(args.json).write_text(dumps(report) + "\n")
     return 0
 
 

@@ -20,10 +20,10 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from model.bootstrap import scene_bootstrap
 from model.evaluate import CV, evaluate, load_labels, markdown, subsets
 from model.metrics import constant_velocity
 from model.mllm.answers import closed_value
-from model.mllm.bootstrap import scene_bootstrap
 from model.mllm.cache import BeamCache, ensure_cache
 from model.mllm.checkpoint import load_mllm
 from model.mllm.generate import greedy_batch

@@ -7,10 +7,16 @@ fully valid is left out of every metric and reported as ``invalid_frames``.
 
 Protocols (``protocol`` argument):
 - ``"vad"`` (VAD / ST-P3 evaluation): the value at T s is the mean over the first 2T steps, so
-  3 s is the mean over all six. The paper's Table 2 column "Ave_all" under this protocol is the
-  mean of the 1/2/3 s values, which is ``*_avg`` here (``*_all`` equals ``*_3s``).
+  3 s is the mean over all six. The paper's Table 1 "Ave" under this protocol is the mean of the
+  1/2/3 s values, ``*_avg`` here; ``*_all`` equals ``*_3s``, so its table leaves it out.
 - ``"standard"`` (PARA-Drive's standardized evaluation): the value at the waypoint itself (step
   2T), ``*_avg`` = Ave_{1,2,3s} (mean of the three) and ``*_all`` = Ave_all (mean of all six).
+
+Collisions (``collision`` argument), named apart since they differ by about a factor of two:
+- ``"exact"``, the project's own (``ego_collisions``): the ego box turned along the trajectory,
+  placed from the rear axle, against every agent class, barriers included;
+- ``"vad"``, VAD's (``model.vad_collision``): an unturned ego footprint on a 0.5 m raster of the
+  vehicles and pedestrians. The VAD-protocol table uses it, the standardized one the exact one.
 """
 
 from __future__ import annotations
@@ -19,11 +25,16 @@ from typing import Literal
 
 import numpy as np
 
+from model.vad_collision import vad_collisions
 from model.world.classes import EGO_LENGTH, EGO_WIDTH
 from model.world.geometry import box_corners, ego_corners, polygons_overlap
 
 Protocol = Literal["vad", "standard"]
 PROTOCOLS: tuple[str, ...] = ("vad", "standard")
+Collision = Literal["exact", "vad"]
+COLLISIONS: tuple[str, ...] = ("exact", "vad")
+PROTOCOL_COLLISION = {"vad": "vad", "standard": "exact"}  # the collision each protocol's table uses
+COLLISION_NAMES = {"exact": "exact collision", "vad": "VAD collision"}
 DT = 0.5  # s between waypoints
 STEPS = 6
 HORIZONS = (1, 2, 3)  # s
@@ -100,7 +111,8 @@ def headings(traj: np.ndarray, start: np.ndarray | None = None, yaw0=0.0) -> np.
 def ego_collisions(
     traj: np.ndarray, agent_boxes_future: np.ndarray, agent_future_mask: np.ndarray
 ) -> np.ndarray:
-    """Whether the ego box at each waypoint overlaps any agent box at that time.
+    """The project's exact collision: whether the ego box at each waypoint overlaps any agent box
+    (of any class, barriers included) at that time.
 
     traj [N, 6, 2]; agent_boxes_future [N, A, 6, 5] as (x, y, length, width, yaw) of the box
     centre; agent_future_mask bool [N, A, 6] -> bool [N, 6]. The ego box (4.084 x 1.85 m, centre
@@ -120,6 +132,31 @@ def ego_collisions(
     return out
 
 
+def step_collisions(
+    traj: np.ndarray,
+    agent_boxes_future: np.ndarray,
+    agent_future_mask: np.ndarray,
+    agent_cls: np.ndarray | None = None,
+    collision: Collision = "exact",
+) -> np.ndarray:
+    """``ego_collisions`` or ``vad_collisions`` by name -> bool [N, 6]; agent_cls int [N, A] is
+    needed by VAD's, which counts vehicles and pedestrians only."""
+    if collision == "exact":
+        return ego_collisions(traj, agent_boxes_future, agent_future_mask)
+    if collision != "vad":
+        raise ValueError(f"collision must be one of {COLLISIONS}, got {collision!r}")
+    if agent_cls is None:
+        raise ValueError("VAD's collision needs agent_cls")
+    return vad_collisions(traj, agent_boxes_future, agent_future_mask, agent_cls)
+
+
+def collision_rates(hit: np.ndarray, counted: np.ndarray, protocol: Protocol) -> dict:
+    """Collision rate (%) from per-step hits bool [N, 6] over the counted steps bool [N, 6]:
+    {"col_1s", "col_2s", "col_3s", "col_avg", "col_all"}."""
+    s = summarise(np.asarray(hit, np.float64) * 100.0, counted, protocol)
+    return {f"col_{k}": val for k, val in s.items()}
+
+
 def collision_metrics(
     pred: np.ndarray,
     gt: np.ndarray,
@@ -127,19 +164,22 @@ def collision_metrics(
     agent_boxes_future: np.ndarray,
     agent_future_mask: np.ndarray,
     protocol: Protocol,
+    collision: Collision = "exact",
+    agent_cls: np.ndarray | None = None,
 ) -> dict:
-    """Collision rate (%) under ``protocol``; shapes as ``ego_collisions``, gt_mask bool [N, 6].
+    """Collision rate (%) under ``protocol`` and ``collision``; shapes as ``step_collisions``,
+    gt_mask bool [N, 6].
 
-    A (frame, step) where the ground-truth trajectory itself collides is left out of numerator
-    and denominator (the annotation, not the planner, is at fault there) and counted in
-    "gt_collision_steps" (valid frames only). Returns {"col_1s", "col_2s", "col_3s", "col_avg",
-    "col_all", "gt_collision_steps"}.
+    A (frame, step) where the ground-truth trajectory itself collides (by the same definition) is
+    left out of numerator and denominator (the annotation, not the planner, is at fault there) and
+    counted in "gt_collision_steps" (valid frames only). Returns {"col_1s", "col_2s", "col_3s",
+    "col_avg", "col_all", "gt_collision_steps", "collision"}.
     """
     valid = valid_frames(gt_mask)
-    hit = ego_collisions(pred, agent_boxes_future, agent_future_mask)
-    gt_hit = ego_collisions(gt, agent_boxes_future, agent_future_mask) & valid[:, None]
-    s = summarise(hit.astype(np.float64) * 100.0, valid[:, None] & ~gt_hit, protocol)
-    return {f"col_{k}": val for k, val in s.items()} | {"gt_collision_steps": int(gt_hit.sum())}
+    hit = step_collisions(pred, agent_boxes_future, agent_future_mask, agent_cls, collision)
+    gt_hit = step_collisions(gt, agent_boxes_future, agent_future_mask, agent_cls, collision) & valid[:, None]
+    out = collision_rates(hit, valid[:, None] & ~gt_hit, protocol)
+    return out | {"gt_collision_steps": int(gt_hit.sum()), "collision": collision}
 
 
 def planning_metrics(
@@ -149,10 +189,13 @@ def planning_metrics(
     agent_boxes_future: np.ndarray,
     agent_future_mask: np.ndarray,
     protocol: Protocol,
+    agent_cls: np.ndarray | None = None,
 ) -> dict:
-    """``l2_metrics`` and ``collision_metrics`` in one dict, plus "protocol"; one row of a table."""
+    """``l2_metrics`` and ``collision_metrics`` (with the protocol's own collision) in one dict,
+    plus "protocol"; one row of a table. agent_cls [N, A] is needed under the VAD protocol."""
     out = l2_metrics(pred, gt, gt_mask, protocol)
-    out |= collision_metrics(pred, gt, gt_mask, agent_boxes_future, agent_future_mask, protocol)
+    out |= collision_metrics(pred, gt, gt_mask, agent_boxes_future, agent_future_mask, protocol,
+                             PROTOCOL_COLLISION[protocol], agent_cls)  # fmt: skip
     return out | {"protocol": protocol}
 
 
@@ -188,37 +231,36 @@ def constant_velocity(ego_history: np.ndarray, ego_status: np.ndarray) -> np.nda
     return vel[:, None, :] * t[None, :, None]
 
 
-_COLUMNS = (
-    ("L2 1s (m)", "L2_1s"),
-    ("L2 2s (m)", "L2_2s"),
-    ("L2 3s (m)", "L2_3s"),
-    ("L2 Ave_{1,2,3s}", "L2_avg"),
-    ("L2 Ave_all", "L2_all"),
-    ("Col. 1s (%)", "col_1s"),
-    ("Col. 2s (%)", "col_2s"),
-    ("Col. 3s (%)", "col_3s"),
-    ("Col. Ave_{1,2,3s}", "col_avg"),
-    ("Col. Ave_all", "col_all"),
-)
+_L2_COLUMNS = {
+    "vad": (("L2 1s (m)", "L2_1s"), ("L2 2s (m)", "L2_2s"), ("L2 3s (m)", "L2_3s"), ("L2 Ave", "L2_avg")),
+    "standard": (("L2 1s (m)", "L2_1s"), ("L2 2s (m)", "L2_2s"), ("L2 3s (m)", "L2_3s"),
+                 ("L2 Ave_{1,2,3s}", "L2_avg"), ("L2 Ave_all", "L2_all")),
+}  # fmt: skip
 _PROTOCOL_NAMES = {"vad": "VAD evaluation", "standard": "standardized"}
+
+
+def columns(protocol: Protocol) -> tuple[tuple[str, str], ...]:
+    """(header, key) of a table's metric columns. The VAD protocol has no Ave_all: there it would
+    be the 3 s value again (a cumulative mean over all six steps); its "Ave" is the mean of the
+    1/2/3 s values, as the paper's Table 1."""
+    l2 = _L2_COLUMNS[protocol]
+    return l2 + tuple(("Col." + h[2:].replace(" (m)", " (%)"), "col" + k[2:]) for h, k in l2)
 
 
 def metric_table(results: dict[str, dict], protocol: Protocol) -> str:
     """Markdown table, one row per method: results maps a method name to its ``planning_metrics``
-    dict. Raises if a row was computed under another protocol, since the columns would mislead."""
+    dict. Raises if a row was computed under another protocol, since the columns would mislead;
+    a row whose collision is not the protocol's own (reports from before VAD's collision, which
+    hold no "collision" and used the exact one) shows n/a for it."""
     _check_protocol(protocol)
-    lines = [
-        "| Method ("
-        + _PROTOCOL_NAMES[protocol]
-        + ") | "
-        + " | ".join(c for c, _ in _COLUMNS)
-        + " | Frames |",
-        "|---" + "|---:" * (len(_COLUMNS) + 1) + "|",
-    ]
+    cols, collision = columns(protocol), PROTOCOL_COLLISION[protocol]
+    head = f"| Method ({_PROTOCOL_NAMES[protocol]}, {COLLISION_NAMES[collision]}) | "
+    lines = [head + " | ".join(c for c, _ in cols) + " | Frames |", "|---" + "|---:" * (len(cols) + 1) + "|"]
     for name, r in results.items():
         if r.get("protocol", protocol) != protocol:
             raise ValueError(f"{name}: computed under {r['protocol']!r}, table is {protocol!r}")
-        vals = [r.get(k, float("nan")) for _, k in _COLUMNS]
-        cells = ["n/a" if np.isnan(v) else f"{v:.2f}" for v in vals]
+        same = r.get("collision", "exact") == collision
+        vals = [r.get(k, float("nan")) if same or not k.startswith("col") else float("nan") for _, k in cols]
+        cells = ["n/a" if v is None or np.isnan(v) else f"{v:.2f}" for v in vals]
         lines.append(f"| {name} | " + " | ".join(cells) + f" | {r.get('frames', 'n/a')} |")
     return "\n".join(lines) + "\n"

@@ -78,6 +78,36 @@ def test_cli_writes_tables_for_every_subset_and_method(small_world, checkpoints,
     assert odo["frames"] == len(reader) - len(scene_chains(reader))
     assert 0 <= odo["arc_m"]["median"] <= odo["arc_m"]["p90"] and odo["yaw_rad"]["mean"] >= 0
 
+    # per frame: the values every table is summarised from, for intervals and paired differences
+    pf = report["per_frame"]
+    assert pf["scene"] == [m["scene"] for m in reader.meta]
+    assert set(pf["subsets"]) == set(results) - {"val"}  # the whole split is every frame
+    assert all(len(pf["subsets"][s]) == results[s]["samples"] for s in pf["subsets"])
+    for method, rec in pf["methods"].items():
+        l2 = np.array([np.nan if v is None else v for v in rec["l2"]])
+        assert len(l2) == len(reader) and np.isnan(l2).sum() == (~valid).sum()
+        std, vad = results["val"]["standard"][method], results["val"]["vad"][method]
+        assert np.nanmean(l2) == pytest.approx(std["L2_all"], abs=1e-4)
+        for name, row in (("exact", std), ("vad", vad)):
+            hits, steps = np.array(rec[f"{name}_hits"]), np.array(rec[f"{name}_steps"])
+            assert row["collision"] == name
+            assert 100 * hits.sum() / steps.sum() == pytest.approx(row["col_all"])
+        ci = results["val"]["intervals"][method]
+        assert ci["l2"]["low"] <= ci["l2"]["mean"] <= ci["l2"]["high"]
+        assert ci["l2"]["mean"] == pytest.approx(std["L2_all"])
+        assert ci["col"]["mean"] == pytest.approx(std["col_all"])
+        react = results["val"]["reaction"][method]
+        assert react["frames"] == sum(pf["reaction_split"])
+        if react["frames"]:
+            shared = np.array(rec["reacts"])[np.array(pf["reaction_split"], bool)]
+            assert react["share"] == pytest.approx(shared.mean())
+    assert results["val"]["reaction"][CV]["share"] in (0.0, None)  # constant velocity never slows
+    assert sum(results["val"]["scenarios"].values()) == len(reader)
+    assert out.read_text().count("\n") < 2000  # the per-frame lists each on one line
+    assert {"car", "pedestrian", "barrier"} <= set(report["perception"]["per_class"])
+    md = (tmp_path / "e.md").read_text()
+    assert "Reaction split" in md and "Headline" in md and "vs constant velocity" in md
+
     blank = tmp_path / "blank.json"
     assert main([*args[:4], "--blank-cameras", "--json", str(blank)]) == 0
     row = json.loads(blank.read_text())["results"]["val"]["standard"]

@@ -164,15 +164,43 @@ def test_constant_velocity_reproduces_straight_constant_speed():
 def test_metric_table_rows_and_numbers():
     pred, gt, mask = _l2_frames()
     empty = (np.zeros((1, 0, 6, 5)), np.zeros((1, 0, 6), bool))  # no agents: collision 0
+    cls = np.zeros((1, 0), np.int64)
     rows = {
-        "constant velocity": planning_metrics(pred[:1], gt[:1], mask[:1], *empty, "vad"),
-        "AD-MLP": planning_metrics(gt[:1], gt[:1], mask[:1], *empty, "vad"),
-        "VAD-Tiny": planning_metrics(pred[:2], gt[:2], mask[:2], *empty, "vad"),
+        "constant velocity": planning_metrics(pred[:1], gt[:1], mask[:1], *empty, "vad", cls),
+        "AD-MLP": planning_metrics(gt[:1], gt[:1], mask[:1], *empty, "vad", cls),
+        "VAD-Tiny": planning_metrics(pred[:2], gt[:2], mask[:2], *empty, "vad", np.zeros((2, 0), np.int64)),
     }
+    assert rows["AD-MLP"]["collision"] == "vad"
     table = metric_table(rows, "vad")
     lines = table.strip().splitlines()
-    assert len(lines) == 5 and "Ave_{1,2,3s}" in lines[0] and "VAD evaluation" in lines[0]
-    assert lines[2] == "| constant velocity | 2.00 | 2.75 | 4.00 | 2.92 | 4.00 |" + " 0.00 |" * 5 + " 1 |"
+    assert len(lines) == 5 and "VAD evaluation, VAD collision" in lines[0]
+    # no Ave_all under the VAD protocol (it would be the 3 s value again): 1s, 2s, 3s, Ave twice
+    assert "Ave_all" not in table and "Ave_{1,2,3s}" not in table
+    assert lines[0].count("| L2 Ave |") == 1 and lines[0].count("| Col. Ave |") == 1
+    assert lines[2] == "| constant velocity | 2.00 | 2.75 | 4.00 | 2.92 |" + " 0.00 |" * 4 + " 1 |"
     assert lines[3].startswith("| AD-MLP | 0.00 |") and lines[4].endswith(" 2 |")
     with pytest.raises(ValueError):
         metric_table(rows, "standard")
+
+
+def test_standard_table_keeps_both_averages_and_names_its_collision():
+    pred, gt, mask = _l2_frames()
+    empty = (np.zeros((2, 0, 6, 5)), np.zeros((2, 0, 6), bool))
+    rows = {"VAD-Tiny": planning_metrics(pred[:2], gt[:2], mask[:2], *empty, "standard")}
+    lines = metric_table(rows, "standard").strip().splitlines()
+    assert "standardized, exact collision" in lines[0]
+    assert "| L2 Ave_{1,2,3s} | L2 Ave_all |" in lines[0]
+    assert "| Col. Ave_{1,2,3s} | Col. Ave_all |" in lines[0]
+    # 1.5, 1.0, 4.5, Ave_{1,2,3s} 7/3, Ave_all 2.0 (as the standardized L2 test above)
+    assert lines[2] == "| VAD-Tiny | 1.50 | 1.00 | 4.50 | 2.33 | 2.00 |" + " 0.00 |" * 5 + " 2 |"
+
+
+def test_vad_table_leaves_out_a_collision_measured_the_other_way():
+    """A report from before VAD's collision holds VAD-protocol rows with the exact one (and no
+    "collision" key): the VAD table must not show those as VAD's."""
+    old = {"L2_1s": 1.0, "L2_2s": 2.0, "L2_3s": 3.0, "L2_avg": 2.0, "L2_all": 3.0, "col_1s": 0.5,
+           "col_2s": 1.0, "col_3s": 2.0, "col_avg": 1.17, "col_all": 2.0, "frames": 9,
+           "protocol": "vad"}  # fmt: skip
+    line = metric_table({"old": old}, "vad").strip().splitlines()[2]
+    assert line == "| old | 1.00 | 2.00 | 3.00 | 2.00 |" + " n/a |" * 4 + " 9 |"
+    assert "| 0.50 |" in metric_table({"old": old | {"protocol": "standard"}}, "standard")

@@ -60,3 +60,21 @@ def test_nothing_predicted_is_undefined_not_nan():
     s = meter.summary()
     assert s["agent_precision"] is None and s["map_chamfer_m"] is None
     assert s["agent_recall"] == 0.0 and s["map_recall"] == 0.0
+
+
+def test_per_class_precision_and_recall():
+    """The car is found; the pedestrian is detected as a cyclist: a false cyclist and a missed
+    pedestrian, while the totals keep counting over every class."""
+    out, labels = frame()
+    out["agent_logits"][1] = -BIG
+    out["agent_logits"][1, 4] = BIG  # cyclist, at the pedestrian's centre
+    meter = PerceptionMeter()
+    meter.add(out, labels)
+    s = meter.summary()
+    per = s["per_class"]
+    assert list(per) == ["car", "truck", "bus", "pedestrian", "cyclist", "barrier"]
+    assert per["car"] == {"precision": 1.0, "recall": 1.0, "detections": 1, "agents": 1}
+    assert per["pedestrian"] == {"precision": None, "recall": 0.0, "detections": 0, "agents": 1}
+    assert per["cyclist"] == {"precision": 0.0, "recall": None, "detections": 1, "agents": 0}
+    assert per["truck"]["precision"] is None and per["truck"]["recall"] is None
+    assert s["agent_precision"] == s["agent_recall"] == 0.5 and (s["agent_detections"], s["agents"]) == (2, 2)

@@ -1,6 +1,7 @@
 """The results tables of README.md (the headline view) and docs/results.md (in full) come from the
 evaluation JSON files, by command."""
 
+import json
 from pathlib import Path
 
 from model.evaluate import main as evaluate
@@ -16,13 +17,20 @@ def test_tables_are_generated_and_checked(small_world, checkpoints, tmp_path, ca
     assert evaluate([*base, "--ad-mlp", str(checkpoints["ad_mlp"]), "--json", str(art / "eval.json")]) == 0
     assert evaluate([*base, "--blank-cameras", "--json", str(art / "eval_blank.json")]) == 0
     block = render(tmp_path / "artifacts")
+    n = len(json.loads((art / "eval.json").read_text())["results"])  # subsets
     for row in ("| constant velocity |", "| AD-MLP |", "| tiny |", "| tiny (blank cameras) |"):
-        assert block.count(row) == 3, row  # once per protocol, once in the tagged-splits table
-    assert "turning" in block
+        # the headline table, both protocols on every subset, the tagged splits, the reaction split
+        assert block.count(row) == 1 + 2 * n + 2, row
+    assert "turning" in block and "Reaction split on every" in block
+    assert "vad protocol, VAD collision" in block and "standard protocol, exact collision" in block
+    assert block.index("Headline: val less zero-shot") < block.index("val (")
     headline = render(tmp_path / "artifacts", headline=True)
     assert "standard protocol" in headline and "vad protocol" not in headline and "turning" in headline
     for row in ("| constant velocity |", "| AD-MLP |", "| tiny |", "| tiny (blank cameras) |"):
-        assert headline.count(row) == 2, row  # the standardized protocol and the tagged-splits table
+        assert headline.count(row) == 3, row  # the headline, the standardized protocol, the tagged splits
+    assert "- tiny vs constant velocity:" in headline
+    assert "- tiny (blank cameras) vs constant velocity:" in headline
+    assert "Scenario mix of val less zero-shot: " in headline and "| tiny | n/a" not in headline
 
     readme = tmp_path / "README.md"
     readme.write_text(f"# x\n\n{BEGIN}\nold\n{END}\n\nafter\n")
@@ -42,6 +50,41 @@ def test_tables_are_generated_and_checked(small_world, checkpoints, tmp_path, ca
     assert main(["--artifacts", str(tmp_path / "none")]) == 2
     readme.write_text("no markers")
     assert main([*args, "--check", str(readme)]) == 2
+    capsys.readouterr()
+
+
+def _strip(obj):
+    """A report as written before the per-frame values, intervals, reaction split, scenario mix,
+    VAD's collision and per-class perception existed."""
+    new = {"per_frame", "intervals", "reaction", "scenarios", "collision", "per_class"}
+    if isinstance(obj, dict):
+        return {k: _strip(v) for k, v in obj.items() if k not in new}
+    return obj
+
+
+def test_old_reports_render_with_n_a(small_world, checkpoints, tmp_path, capsys):
+    art = tmp_path / "artifacts" / "tiny"
+    art.mkdir(parents=True)
+    base = ["--checkpoint", str(checkpoints["tiny"]), "--data", str(small_world)]
+    assert evaluate([*base, "--json", str(art / "eval.json")]) == 0
+    new = json.loads((art / "eval.json").read_text())
+    (art / "eval.json").write_text(json.dumps(_strip(new)))
+    for headline in (True, False):
+        text = render(tmp_path / "artifacts", headline=headline)
+        assert "| tiny | n/a | n/a |" in text  # the headline table: no intervals in an old report
+        assert "n/a (the reports hold no per-frame values)" in text
+        assert "Scenario mix of val less zero-shot: n/a" in text
+    full = render(tmp_path / "artifacts")
+    # its VAD-protocol rows were measured with the exact collision: not shown as VAD's
+    vad = full[full.index("val (") :].split("vad protocol, VAD collision:")[1].split("\n\n")[1]
+    assert "| tiny |" in vad and vad.split("| tiny |")[1].split("\n")[0].count("n/a") == 4
+    # a new report beside an old one: the new one's figures, n/a for the old one's
+    (tmp_path / "artifacts" / "tiny_new").mkdir()
+    (tmp_path / "artifacts" / "tiny_new" / "eval.json").write_text(
+        json.dumps(new).replace('"tiny"', '"tiny2"')
+    )
+    text = render(tmp_path / "artifacts", headline=True)
+    assert "| tiny | n/a" in text and "| tiny2 | n/a" not in text and "- tiny2 vs constant velocity:" in text
     capsys.readouterr()
 
 

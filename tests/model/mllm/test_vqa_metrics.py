@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
+from model.bootstrap import scene_bootstrap
 from model.mllm.answers import closed_value
-from model.mllm.bootstrap import scene_bootstrap
 from model.mllm.metrics import exact_match, tag_match, text_scores, vqa_scores
 
 
