@@ -7,7 +7,7 @@ comma  := ,
 STAMP  := $(VENV)/.installed-$(subst $(comma),-,$(EXTRAS))
 
 .PHONY: install test lint serve data preview bench-world train-tiny train-base train-ad_mlp \
-        ship-ad_mlp results latency bench-service loadtest fuzz clean train-mllm ship-mllm bench-mllm smollm2 export-mllm bench-ask loadtest-ask  # ship-% is a pattern rule: make skips those for .PHONY names
+        ship-ad_mlp results latency bench-service loadtest fuzz clean train-mllm ship-mllm train-dima-tiny train-control-tiny bench-mllm smollm2 export-mllm bench-ask loadtest-ask  # ship-% is a pattern rule: make skips those for .PHONY names
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -94,6 +94,17 @@ ship-mllm: $(STAMP)
 # generation speed with the KV cache (time to first token, tokens/s), the SmolLM2 path beside it
 bench-mllm: $(STAMP)
 	$(PY) -m model.mllm.bench --checkpoint artifacts/mllm_tiny/checkpoint.pt --smollm2
+
+# Stage 2 (issue 15): DiMA over the shipped Tiny and its MLLM, and the control (stage 1 continued
+# from the same init on the same batches for the same steps, without the MLLM).
+STAGE2_STEPS ?= 4000
+train-dima-tiny: $(STAMP)
+	$(PY) -m model.train_dima --init-from artifacts/tiny/checkpoint.pt --init-mllm artifacts/mllm_tiny/checkpoint.pt \
+		--data $(DATA) --out $(RUNS)/dima_tiny --steps $(STAGE2_STEPS) $(RESUME)
+
+train-control-tiny: $(STAMP)
+	$(PY) -m model.train_dima --init-from artifacts/tiny/checkpoint.pt --init-mllm artifacts/mllm_tiny/checkpoint.pt \
+		--data $(DATA) --out $(RUNS)/tiny_control --steps $(STAGE2_STEPS) --control $(RESUME)
 
 # the MLLM for /ask without torch: artifacts/mllm_tiny/mllm/ (checked against PyTorch), its speed
 # against PyTorch eager, and /ask under load beside /plan

@@ -28,6 +28,7 @@ from tqdm import tqdm
 
 from model.admlp import ADMLP
 from model.checkpoint import load_model
+from model.dima.branches import Branch, BranchPlanner
 from model.frame_values import (
     Truth,
     frame_record,
@@ -222,6 +223,17 @@ def odometry_errors(motion: np.ndarray, labels: dict) -> dict | None:
     return {"frames": int(seen.sum()), "arc_m": stats(err[:, 0]), "yaw_rad": stats(err[:, 1])}
 
 
+def load_planner(path: str, branch: str = "vision") -> tuple[torch.nn.Module, dict]:
+    """A planner checkpoint as it is, or a stage-2 (DiMA) one as the planner of ``branch``."""
+    state = torch.load(path, map_location="cpu", weights_only=False)
+    if state.get("arch") != "dima":
+        return load_model(path)
+    from model.dima.checkpoint import load_dima  # the MLLM's dependencies, only for DiMA
+
+    model, _, state = load_dima(path)
+    return BranchPlanner(model, Branch(branch)), state
+
+
 def headline_name(results: dict) -> tuple[str, list[str]]:
     """The headline subset (the split less zero-shot where it has zero-shot frames, DESIGN §5) and
     the zero-shot subsets reported beside it."""
@@ -289,6 +301,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--ad-mlp", help="an AD-MLP checkpoint to report beside the planner")
     p.add_argument("--blank-cameras", action="store_true", help="feed black images to the planner")
     p.add_argument("--batch-size", type=int, default=16, help="scenes streamed together")
+    p.add_argument("--branch", choices=[b.value for b in Branch], default=Branch.VISION.value,
+                   help="a stage-2 (DiMA) checkpoint: the branch whose plan is scored")  # fmt: skip
     p.add_argument("--json", help="write the results here")
     p.add_argument("--markdown", help="write the tables here (they are printed either way)")
     args = p.parse_args(argv)
@@ -302,8 +316,8 @@ def main(argv: list[str] | None = None) -> int:
     except FileNotFoundError as err:
         print(err, file=sys.stderr)
         return 2
-    model, state = load_model(args.checkpoint)
-    if not isinstance(model, Planner):
+    model, state = load_planner(args.checkpoint, args.branch)
+    if not isinstance(model, Planner | BranchPlanner):
         print(f"{args.checkpoint} is not a planner (pass AD-MLP as --ad-mlp)", file=sys.stderr)
         return 2
     labels = load_labels(reader)
