@@ -104,7 +104,9 @@ def main(argv: list[str] | None = None) -> int:
         model, tokenizer, state = setup(args, ckpt)
         tasks = model.cfg.tasks
         cache = BeamCache(ensure_cache(args.init_from, args.data, "train")) if tasks.future else None
-        data = DiMADataset(args.data, "train", tokenizer, args.max_text, cache, args.seed)
+        data = DiMADataset(
+            args.data, "train", tokenizer, args.max_text, cache, args.seed, tasks.mllm, tasks.edit
+        )
     except (FileNotFoundError, ValueError) as err:
         print(err, file=sys.stderr)
         return 2

@@ -27,15 +27,19 @@ TEXT_FIELDS = (
 
 class DiMADataset(WorldDataset):
     def __init__(self, root: str, split: str, tokenizer, max_text: int, cache: BeamCache | None = None,
-                 seed: int = 0):  # fmt: skip
+                 seed: int = 0, mllm: bool = True, edits: bool = True):  # fmt: skip
+        """``mllm`` False (the control): stage 1's samples alone; ``edits`` False: no scene edits."""
         super().__init__(root, split)
         if cache is not None and len(cache) != len(self.reader):
             raise ValueError(f"the BEAM cache holds {len(cache)} frames, the split {len(self.reader)}")
         self.tokenizer, self.max_text, self.cache, self.seed = tokenizer, max_text, cache, seed
+        self.mllm, self.edits = mllm, edits and mllm
         self.epoch = 0  # set by the trainer before each epoch's loader
 
     def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
         out = super().__getitem__(i)
+        if not self.mllm:
+            return out
         rng = np.random.default_rng((self.seed, self.epoch, i))
         qa_list = self.reader.meta[i]["qa"]
         qa = qa_list[int(rng.integers(len(qa_list)))]
@@ -44,7 +48,8 @@ class DiMADataset(WorldDataset):
         out["tag"] = torch.tensor(question_tag(qa["question"]), dtype=torch.float32).reshape(4)
         if self.cache is not None:
             out |= self.future(i)
-        out |= self.edit({k: out[k].numpy() for k in EDIT_LABELS}, rng)
+        if self.edits:
+            out |= self.edit({k: out[k].numpy() for k in EDIT_LABELS}, rng)
         return out
 
     def future(self, i: int) -> dict[str, torch.Tensor]:
@@ -78,7 +83,7 @@ def make_collate(pad_id: int):
 
     def collate(samples: list[dict]) -> dict:
         out = {}
-        for ids_key, attn_key, ans_key in TEXT_FIELDS:
+        for ids_key, attn_key, ans_key in (f for f in TEXT_FIELDS if f[0] in samples[0]):
             t = max(len(s[ids_key]) for s in samples)
             ids = torch.full((len(samples), t), pad_id, dtype=torch.long)
             attn = torch.zeros((len(samples), t), dtype=torch.long)

@@ -64,7 +64,8 @@ def point_at(path: np.ndarray, s: float) -> tuple[np.ndarray, float]:
     if s >= arc[-1]:
         d = segs[moving[-1]] / lengths[moving[-1]]
         return pts[-1] + (s - arc[-1]) * d, float(np.arctan2(d[1], d[0]))
-    k = moving[np.searchsorted(arc[moving + 1], s)]  # the moving step that reaches s
+    # the moving step that reaches s (the last one when only steps under 5 cm come after it)
+    k = moving[min(int(np.searchsorted(arc[moving + 1], s)), len(moving) - 1)]
     frac = np.clip((s - arc[k]) / lengths[k], 0.0, 1.0)
     return pts[k] + frac * segs[k], float(np.arctan2(segs[k][1], segs[k][0]))
 

@@ -74,3 +74,12 @@ def test_point_at_walks_the_path_and_extends_its_last_real_step():
     assert (x, y) == pytest.approx((2.0, 1.0)) and yaw == pytest.approx(np.pi / 2)
     (x, y), yaw = point_at(path, 6.0)  # past the end: on along the left step, not the rest
     assert (x, y) == pytest.approx((2.0, 4.0)) and yaw == pytest.approx(np.pi / 2)
+
+
+def test_point_at_past_the_last_real_step_but_short_of_the_end():
+    from model.world.editing import point_at, stop_short
+
+    path = np.array([[2.0, 0.0], [4.0, 0.0], [4.03, 0.0], [4.06, 0.0]])  # creeping 3 cm steps at the end
+    (x, _), _ = point_at(path, 4.05)
+    assert 4.0 <= x <= 4.06
+    assert stop_short(path, 4.05)[:, 0].max() <= 4.06
