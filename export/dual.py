@@ -8,7 +8,9 @@ feature; the two are max-pooled (``DiMA.dual``) and fed to both planning heads. 
 ``trajectory`` (the vision head's), ``mllm_trajectory`` and ``bev`` (the next ``prev_bev``).
 The planning prompt is fixed and empty: PLAN comes before any text, so no question can change the
 plan. The export refuses to write a graph whose trajectories differ from PyTorch's by more than
-``PARITY_TOL_M``, for batch 1 and 3, with and without the previous BEV.
+``PARITY_TOL_M``, for batch 1 and 3, with and without the previous BEV. Into a served model
+folder (one with ``manifest.json``: export the planner first) it adds the graph's sha256, so the
+server serves ``/plan?mode=dual`` from it.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import io
+import json
 import sys
 import tempfile
 import warnings
@@ -27,6 +30,7 @@ from torch import Tensor, nn
 
 from export.exporter import PARITY_TOL_M, optimize_offline, session
 from export.graph import example_inputs
+from export.manifest import MANIFEST, sha256, write_manifest
 from export.mllm_graph import DecoderStep, cache_shape, plain_lm
 from model.dima.checkpoint import load_dima
 from model.dima.model import DiMA
@@ -127,6 +131,11 @@ def main(argv: list[str] | None = None) -> int:
             print(f"parity check failed: {err}", file=sys.stderr)
             return 1
     worst = max(v for k, v in diffs.items() if not k.endswith("/bev"))
+    if (out / MANIFEST).is_file():  # the served folder: the server checks dual.onnx by its sha256
+        manifest = json.loads((out / MANIFEST).read_text())
+        manifest["files"][DUAL] = sha256(out / DUAL)
+        manifest["dual"] = {"outputs": list(OUTPUTS), "parity_tol_m": PARITY_TOL_M, "parity": diffs}
+        write_manifest(out, manifest)
     print(f"{out / DUAL}: trajectories within {worst:.1e} m of PyTorch (tolerance {PARITY_TOL_M} m)")
     return 0
 

@@ -1,6 +1,7 @@
 """The model repository: each ``<model_dir>/<name>/`` holds ``manifest.json`` and ``planner.onnx``
-(written by ``python -m export``). Loading checks the graph's sha256 against the manifest, opens
-one ONNX Runtime session and warms it; ``run`` plans a batch of frames in one call.
+(written by ``python -m export``), and for a stage-2 model ``dual.onnx`` (``python -m export.dual``).
+Loading checks each graph's sha256 against the manifest, opens one ONNX Runtime session a graph
+and warms it; ``run`` plans a batch of frames in one call, ``run_dual`` in dual mode.
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ import numpy as np
 
 from model.world.camera import CameraRig
 
-PLANNER, INT8, MANIFEST = "planner.onnx", "planner.int8.onnx", "manifest.json"
+PLANNER, INT8, DUAL, MANIFEST = "planner.onnx", "planner.int8.onnx", "dual.onnx", "manifest.json"
 
 
 class ModelLoadError(RuntimeError):
@@ -46,10 +47,7 @@ class ServedModel:
             hint = f"make quantize-{folder.name}" if int8 else "python -m export"
             raise ModelLoadError(f"{folder} needs {MANIFEST} and {name}: run {hint}")
         self.manifest = json.loads(manifest_path.read_text())
-        with open(graph, "rb") as f:
-            self.sha256 = hashlib.file_digest(f, "sha256").hexdigest()
-        if self.sha256 != self.manifest["files"].get(name):
-            raise ModelLoadError(f"{graph} does not match the sha256 in its manifest")
+        self.sha256 = self._check(graph)
         opts = ort.SessionOptions()
         opts.intra_op_num_threads = threads
         opts.inter_op_num_threads = 1
@@ -60,6 +58,12 @@ class ServedModel:
         self.session = ort.InferenceSession(str(graph), opts, providers=["CPUExecutionProvider"])
         self.inputs = [i.name for i in self.session.get_inputs()]
         self.outputs = [o.name for o in self.session.get_outputs()]
+        # dual mode (a stage-2 model's dual.onnx, the manifest names it): the same inputs, both branches
+        self.dual = None
+        if DUAL in self.manifest["files"]:
+            self._check(folder / DUAL)
+            self.dual = ort.InferenceSession(str(folder / DUAL), opts, providers=["CPUExecutionProvider"])
+            self.dual_outputs = [o.name for o in self.dual.get_outputs()]
         m = self.manifest
         self.name, self.version = m["name"], m["version"] + ("-int8" if int8 else "")
         self.image_size: tuple[int, int] = tuple(m["image_size"])
@@ -76,6 +80,22 @@ class ServedModel:
             for s in m["inputs"]
             if s["name"] in self.inputs
         )
+
+    def _check(self, graph: Path) -> str:
+        """The graph's sha256, refused unless the manifest holds the same."""
+        if not graph.is_file():
+            raise ModelLoadError(f"{graph} is missing (its manifest names it)")
+        with open(graph, "rb") as f:
+            digest = hashlib.file_digest(f, "sha256").hexdigest()
+        if digest != self.manifest["files"].get(graph.name):
+            raise ModelLoadError(f"{graph} does not match the sha256 in its manifest")
+        return digest
+
+    def run_dual(self, feed: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """dual.onnx on a feed (``feed``'s inputs; it takes no ego status): trajectory,
+        mllm_trajectory and bev, by name."""
+        names = [i.name for i in self.dual.get_inputs()]
+        return dict(zip(self.dual_outputs, self.dual.run(None, {k: feed[k] for k in names}), strict=True))
 
     def run(self, frames: list[PlanInput]) -> list[dict[str, np.ndarray]]:
         """Plan a batch: one dict of output arrays (batch axis dropped) per frame, in order."""
@@ -107,6 +127,8 @@ class ServedModel:
         frame = PlanInput(np.zeros((6, h, w, 3), np.uint8), self.default_ego2img, 2, np.zeros(3, np.float32))
         for _ in range(runs):
             self.run([frame] * batch)
+            if self.dual is not None:
+                self.run_dual(self.feed([frame] * batch))
 
 
 def load_model(model_dir: Path, name: str, threads: int, int8: bool = False) -> ServedModel:

@@ -104,7 +104,12 @@ def _timed_decode(*args) -> tuple[np.ndarray, np.ndarray, float]:
 
 
 async def _decode_and_run(
-    state: AppState, model_name: str, meta: PlanMeta, frames: dict[str, bytes], t0: float
+    state: AppState,
+    model_name: str,
+    meta: PlanMeta,
+    frames: dict[str, bytes],
+    t0: float,
+    mode: str = "vision",
 ):
     """The admitted frame's expensive stages, the deadline checked before each: decode (sized by
     its headers first), the stream's previous state, the batch. -> (outputs, BatchInfo, decode
@@ -133,7 +138,8 @@ async def _decode_and_run(
     if left <= 0:  # spent decoding: queueing it would only waste a batch slot
         raise _deadline(state)
     try:
-        out, info = await state.batchers[model_name].submit(feed, left)
+        batchers = state.dual_batchers if mode == "dual" else state.batchers
+        out, info = await batchers[model_name].submit(feed, left)
     except DeadlineExceeded:
         raise _deadline(state) from None
     out = {k: v[0] for k, v in out.items()}  # the one row
@@ -153,19 +159,20 @@ def keep_for_ask(state: AppState, model: ServedModel, request_id: str, frame: Pl
 
 
 async def plan(
-    state: AppState, model_name: str, meta: PlanMeta, frames: dict[str, bytes], include: set[str], t0: float
-) -> PlanResponse:
+    state: AppState, model_name: str, meta: PlanMeta, frames: dict[str, bytes], include: set[str], t0: float,
+    mode: str = "vision",
+) -> PlanResponse:  # fmt: skip
     model = state.models[model_name]
     if model.uses_ego_status and meta.ego_status is None:
         raise ApiError(
             422, "missing_ego_status", f"model {model_name} plans from the ego status: send ego_status"
         )
-    out, info, decode_s, frame, why = await _decode_and_run(state, model_name, meta, frames, t0)
+    out, info, decode_s, frame, why = await _decode_and_run(state, model_name, meta, frames, t0, mode)
     prev, rid = frame.prev_bev, uuid.uuid4().hex
     keep_for_ask(state, model, rid, frame)
-    state.metrics.queue.labels(model_name, "vision").observe(info.queue_s)
-    state.metrics.inference.labels(model_name, "vision").observe(info.inference_s)
-    state.metrics.planned(model_name, "vision")
+    state.metrics.queue.labels(model_name, mode).observe(info.queue_s)
+    state.metrics.inference.labels(model_name, mode).observe(info.inference_s)
+    state.metrics.planned(model_name, mode)
 
     times, traj = model.waypoint_times, out["trajectory"]
     total_s = time.perf_counter() - t0
@@ -173,12 +180,15 @@ async def plan(
     timing = Timing(decode_ms=decode_s * 1e3, queue_ms=info.queue_s * 1e3,
                     inference_ms=info.inference_s * 1e3, total_ms=total_s * 1e3)  # fmt: skip
     response = PlanResponse(
-        request_id=rid, model=model_name, version=model.version, mode="vision", command=meta.command,
+        request_id=rid, model=model_name, version=model.version, mode=mode, command=meta.command,
         waypoints=[Waypoint(t=t, x=float(x), y=float(y)) for t, (x, y) in zip(times, traj, strict=True)],
         stream_id=meta.stream_id, used_previous_frame=prev is not None, previous_frame=why,
         batch_size=info.batch_size,
         timing=timing,
     )  # fmt: skip
+    if "mllm_trajectory" in out:  # dual: the MLLM head's plan from the same pooled features
+        mllm = zip(times, out["mllm_trajectory"], strict=True)
+        response.mllm_waypoints = [Waypoint(t=t, x=float(x), y=float(y)) for t, (x, y) in mllm]
     if prev is not None and "ego_motion" in out:
         dt = times[0]  # keyframes and waypoints share the 2 Hz clock (DESIGN §3)
         arc, yaw = (float(v) for v in out["ego_motion"])

@@ -119,7 +119,10 @@ class PlanResponse(BaseModel):
     version: str = Field(description="the served graph's version (name, step, sha256 prefix)")
     mode: Literal["vision", "dual"]
     command: Command
-    waypoints: list[Waypoint] = Field(description="the planned trajectory")
+    waypoints: list[Waypoint] = Field(description="the planned trajectory (dual: the vision head's)")
+    mllm_waypoints: list[Waypoint] | None = Field(
+        None, description="mode=dual only: the MLLM planning head's trajectory from the same pooled features"
+    )
     stream_id: str | None = None
     used_previous_frame: bool = Field(description="whether the stream's previous BEV was fused")
     previous_frame: PreviousFrame = Field(

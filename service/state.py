@@ -43,6 +43,7 @@ class AppState:
     settings: Settings
     models: dict[str, ServedModel] = field(default_factory=dict)
     batchers: dict[str, MicroBatcher] = field(default_factory=dict)
+    dual_batchers: dict[str, MicroBatcher] = field(default_factory=dict)  # models with dual.onnx
     admission: dict[str, Admission] = field(default_factory=dict)
     decode_rate: DecodeRate = field(default_factory=DecodeRate)
     streams: StreamStates | None = None
@@ -97,6 +98,11 @@ class AppState:
                                    on_batch=self._batch_observer(name))  # fmt: skip
             batcher.start()
             self.batchers[name] = batcher
+            if model.dual is not None:  # its own queue: a dual batch runs the other graph
+                dual = MicroBatcher(model.run_dual, self.inference, s.max_batch, s.max_batch_delay_ms / 1e3,
+                                    on_batch=self._batch_observer(name, "dual"))  # fmt: skip
+                dual.start()
+                self.dual_batchers[name] = dual
         if s.ask:
             await self._start_ask(loop)
         self.ready = not self.load_errors
@@ -129,10 +135,11 @@ class AppState:
     def _queue_depths(self) -> dict[str, int]:
         return {name: a.frames for name, a in self.admission.items()}
 
-    def _batch_observer(self, name: str):
+    def _batch_observer(self, name: str, mode: str = "vision"):
         def observe(size: int, seconds: float) -> None:  # in the event loop, after each batch
-            self.metrics.batch.labels(name, "vision").observe(size)
-            self.admission[name].observe_batch(size, seconds)
+            self.metrics.batch.labels(name, mode).observe(size)
+            if mode == "vision":  # the admission's cost model is the planner's; dual runs more
+                self.admission[name].observe_batch(size, seconds)
 
         return observe
 
@@ -140,7 +147,7 @@ class AppState:
         self.ready = False
         if self.metrics is not None:
             self.metrics.ready.set(0.0)
-        for batcher in self.batchers.values():
+        for batcher in (*self.batchers.values(), *self.dual_batchers.values()):
             await batcher.stop()
         for pool in (self.inference, self.decoding, self.parsing):
             if pool is not None:

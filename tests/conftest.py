@@ -103,6 +103,21 @@ def dima_run(mllm_world, encoder_ckpt, mllm_run, tmp_path_factory):
 
 
 @pytest.fixture(scope="session")
+def dual_repo(dima_run, tmp_path_factory):
+    """A model repository serving the two-step DiMA model as ``dima_tiny``: its planner exported with
+    ``python -m export``, then ``dual.onnx`` added with ``python -m export.dual``."""
+    from export.dual import main as export_dual
+    from model.dima.checkpoint import load_dima, save_parts
+
+    root = tmp_path_factory.mktemp("dual_repo")
+    model, tokenizer, state = load_dima(dima_run)
+    save_parts(model, tokenizer, state["step"], root / "dima_tiny.pt", None)
+    assert export(["--checkpoint", str(root / "dima_tiny.pt"), "--out", str(root / "dima_tiny")]) == 0
+    assert export_dual(["--checkpoint", str(dima_run), "--out", str(root / "dima_tiny")]) == 0
+    return root
+
+
+@pytest.fixture(scope="session")
 def mllm_repo(mllm_run, encoder_ckpt, tmp_path_factory):
     """A model repository serving the few-step MLLM: ``tiny`` (its encoder, exported with
     ``python -m export``) and ``mllm`` (shipped, then exported with ``python -m export.mllm``)."""

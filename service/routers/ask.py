@@ -20,8 +20,12 @@ from service.openapi import ASK_BODY, errors
 from service.routers.forms import b64_frames, content_form, read_json, read_multipart
 
 router = APIRouter(tags=["ask"], dependencies=[AuthDep])
-STREAMED = {200: {"content": {"text/event-stream": {"schema": {"type": "string"}}},
-                  "description": "the answer; with stream=true server-sent events: token events, then done"}}
+STREAMED = {
+    200: {
+        "content": {"text/event-stream": {"schema": {"type": "string"}}},
+        "description": "the answer; with stream=true server-sent events: token events, then done",
+    }
+}
 DEFAULT_TOKENS = 64  # an answer's length when the request names none (and the server allows it)
 
 

@@ -17,7 +17,7 @@ def card(model: ServedModel, created: int) -> ModelCard:
     return ModelCard(
         id=model.name, created=created, name=model.name, version=model.version, sha256=model.sha256,
         cameras=m["cameras"], image_size=m["image_size"], uses_ego_status=model.uses_ego_status,
-        temporal=model.temporal, dual=False, inputs=m["inputs"], outputs=m["outputs"],
+        temporal=model.temporal, dual=model.dual is not None, inputs=m["inputs"], outputs=m["outputs"],
         evaluation=m.get("evaluation"),
     )  # fmt: skip
 

@@ -25,7 +25,10 @@ async def post_plan(
     request: Request,
     state: ReadyDep,
     model: Annotated[str | None, Query(description="tiny or base (default: the service's default)")] = None,
-    mode: Annotated[Literal["vision", "dual"], Query(description="vision: the planner alone")] = "vision",
+    mode: Annotated[
+        Literal["vision", "dual"],
+        Query(description="vision: the planner alone; dual: both branches (models with dual.onnx)"),
+    ] = "vision",
     include: Annotated[str, Query(description="comma-separated extras: agents, map")] = "",
 ) -> PlanResponse:
     t0 = getattr(request.state, "t0", None) or time.perf_counter()  # arrival, set at the door
@@ -34,8 +37,9 @@ async def post_plan(
     if name not in state.models:
         loaded = ", ".join(sorted(state.models))
         raise ApiError(404, "unknown_model", f"unknown model {name!r}; loaded: {loaded}")
-    if mode == "dual":
-        raise ApiError(409, "dual_unavailable", f"model {name} has no dual.onnx: mode=dual needs the MLLM")
+    if mode == "dual" and name not in state.dual_batchers:
+        raise ApiError(409, "dual_unavailable", f"model {name} has no dual.onnx: mode=dual needs a "
+                       "stage-2 (DiMA) model")  # fmt: skip
     extras = {x for x in include.split(",") if x}
     if not extras <= set(INCLUDES):
         raise ApiError(422, "bad_include", f"include takes {', '.join(INCLUDES)}; got {include!r}")
@@ -45,4 +49,4 @@ async def post_plan(
         body = await read_json(request, PlanJSON)
         meta, frames = PlanMeta(**body.model_dump(exclude={"images"})), b64_frames(body.images)
     # admitted at the door (``service.gate``), before the body arrived
-    return await plan(state, name, meta, frames, extras, t0)
+    return await plan(state, name, meta, frames, extras, t0, mode)
