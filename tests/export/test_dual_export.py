@@ -39,3 +39,12 @@ def test_dual_onnx_matches_pytorch_at_batch_1_and_3(dual_folder, dima_run):
 
 def test_a_missing_checkpoint_exits_2(tmp_path):
     assert main(["--checkpoint", str(tmp_path / "none.pt"), "--out", str(tmp_path)]) == 2
+
+
+def test_bench_dual_times_both_graphs(dual_repo, capsys):
+    from export.bench_dual import main as bench
+
+    assert bench(["--model", str(dual_repo / "dima_tiny"), "--batch", "1", "--runs", "2"]) == 0
+    out = capsys.readouterr().out
+    assert "| 1 |" in out and "x |" in out
+    assert bench(["--model", str(dual_repo / "none")]) == 2
