@@ -11,10 +11,9 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import tempfile
 from pathlib import Path
 
-from export.exporter import OPT_LEVELS, PARITY_TOL_M, check_parity, export_onnx, optimize_offline
+from export.exporter import OPT_LEVELS, PARITY_TOL_M, check_parity, export_checked, export_onnx
 from export.manifest import build_manifest, write_manifest
 from model.checkpoint import load_model
 from model.planner import Planner
@@ -50,15 +49,12 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory() as tmp:
-        raw = export_onnx(planner, Path(tmp) / "raw.onnx")
-        try:
-            check_parity(planner, raw)
-            optimize_offline(raw, out / PLANNER, args.opt_level)
-            diffs = check_parity(planner, out / PLANNER)
-        except ValueError as err:
-            print(f"parity check failed: {err}", file=sys.stderr)
-            return 1
+    try:
+        diffs = export_checked(lambda p: export_onnx(planner, p), lambda p: check_parity(planner, p),
+                               out / PLANNER, args.opt_level)  # fmt: skip
+    except ValueError as err:
+        print(f"parity check failed: {err}", file=sys.stderr)
+        return 1
     manifest = build_manifest(planner, out, [PLANNER], state, evaluation_summary(out, planner.cfg.name))
     manifest["export"] = {"opt_level": args.opt_level, "parity_tol_m": PARITY_TOL_M, "parity": diffs}
     write_manifest(out, manifest)

@@ -20,7 +20,6 @@ import contextlib
 import io
 import json
 import sys
-import tempfile
 import warnings
 from pathlib import Path
 
@@ -28,7 +27,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from export.exporter import PARITY_TOL_M, optimize_offline, session
+from export.exporter import PARITY_TOL_M, export_checked, session
 from export.graph import example_inputs
 from export.manifest import MANIFEST, sha256, write_manifest
 from export.mllm_graph import DecoderStep, cache_shape, plain_lm
@@ -61,11 +60,10 @@ class DualGraph(nn.Module):
 
 @torch.no_grad()
 def reference(model: DiMA, inputs: dict[str, Tensor]) -> dict[str, Tensor]:
-    """The same in PyTorch through the training code's own path (``DiMA.read``)."""
+    """The same in PyTorch through the MLLM's own text-free pass (``MLLM.plan_only``)."""
     out = model.planner(inputs["images"], inputs["ego2img"], inputs["command"], None,
                         inputs.get("prev_bev"), inputs.get("has_prev"))  # fmt: skip
-    scene = model.mllm.scene_embeds(model.beam(out))
-    ego = model.mllm.lm(inputs_embeds=scene, output_hidden_states=True).hidden_states[-2][:, -1]
+    ego = model.mllm.plan_only(model.beam(out), inputs["command"])["ego_features"]
     return model.dual(out["p_vis"], ego, inputs["command"]) | {"bev": out["bev_state"]}
 
 
@@ -121,15 +119,12 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory() as tmp:
-        raw = export_dual(model, Path(tmp) / "raw.onnx")
-        try:
-            check_parity(model, raw)
-            optimize_offline(raw, out / DUAL, "extended")
-            diffs = check_parity(model, out / DUAL)
-        except ValueError as err:
-            print(f"parity check failed: {err}", file=sys.stderr)
-            return 1
+    try:
+        diffs = export_checked(lambda p: export_dual(model, p), lambda p: check_parity(model, p), out / DUAL,
+                               "extended")  # fmt: skip
+    except ValueError as err:
+        print(f"parity check failed: {err}", file=sys.stderr)
+        return 1
     worst = max(v for k, v in diffs.items() if not k.endswith("/bev"))
     if (out / MANIFEST).is_file():  # the served folder: the server checks dual.onnx by its sha256
         manifest = json.loads((out / MANIFEST).read_text())

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import contextlib
 import io
+import tempfile
 import warnings
 from pathlib import Path
 
@@ -63,6 +64,16 @@ def optimize_offline(src: str | Path, dst: str | Path, level: str) -> Path:
     opts.optimized_model_filepath = str(dst)
     ort.InferenceSession(str(src), opts, providers=["CPUExecutionProvider"])
     return Path(dst)
+
+
+def export_checked(export, check, dst: Path, level: str) -> dict[str, float]:
+    """``export(path)`` a raw graph, ``check(path)`` it (raising ValueError when off), optimise it
+    offline at ``level`` into ``dst`` and check that too: the parity of what ships."""
+    with tempfile.TemporaryDirectory() as tmp:
+        raw = export(Path(tmp) / "raw.onnx")
+        check(raw)
+        optimize_offline(raw, dst, level)
+        return check(dst)
 
 
 @torch.no_grad()

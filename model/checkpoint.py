@@ -35,18 +35,29 @@ def save_checkpoint(path: Path, cfg: Config, model, opt=None, sched=None, step: 
     if opt is not None:
         state |= {"optimizer": opt.state_dict(), "scheduler": sched.state_dict()}
         state["rng"] = torch.get_rng_state()
+    atomic_save(state, path)
+
+
+def atomic_save(state: dict, path: str | Path) -> None:
+    """``torch.save`` to a temporary file, then rename: a crash mid-write never leaves a broken
+    checkpoint (every family's checkpoints are written this way)."""
     path = Path(path)
     tmp = path.with_suffix(".tmp")
     torch.save(state, tmp)
-    os.replace(tmp, path)  # a crash mid-write never leaves a broken checkpoint
+    os.replace(tmp, path)
 
 
 def load_model(path: str | Path, map_location: str = "cpu") -> tuple[nn.Module, dict]:
     """Rebuild a planner (or AD-MLP) from a checkpoint alone, in eval mode."""
     state = torch.load(path, map_location=map_location, weights_only=False)
+    return model_from_state(state), state
+
+
+def model_from_state(state: dict) -> nn.Module:
+    """The planner (or AD-MLP) a loaded checkpoint dict describes, in eval mode."""
     model, _ = build(config_from(state))
     model.load_state_dict(state["model"])
-    return model.eval(), state
+    return model.eval()
 
 
 def slim(src: str | Path, dst: str | Path) -> dict:

@@ -27,7 +27,7 @@ import torch
 from tqdm import tqdm
 
 from model.admlp import ADMLP
-from model.checkpoint import load_model
+from model.checkpoint import load_model, model_from_state
 from model.dima.branches import Branch, BranchPlanner
 from model.frame_values import (
     Truth,
@@ -227,7 +227,7 @@ def load_planner(path: str, branch: str = "vision") -> tuple[torch.nn.Module, di
     """A planner checkpoint as it is, or a stage-2 (DiMA) one as the planner of ``branch``."""
     state = torch.load(path, map_location="cpu", weights_only=False)
     if state.get("arch") != "dima":
-        return load_model(path)
+        return model_from_state(state), state
     from model.dima.checkpoint import load_dima  # the MLLM's dependencies, only for DiMA
 
     model, _, state = load_dima(path)

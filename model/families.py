@@ -21,21 +21,29 @@ from model.criterion import Criterion
 from model.planner import Planner
 
 
-def planner_step(
-    model, crit, batch: dict, cfg: PlannerConfig, gen: torch.Generator
-) -> dict[str, torch.Tensor]:
-    """The previous frame's BEV is lifted from the previous keyframe (no gradient), and withheld
-    at random so a stream's first frame plans too."""
+def planner_forward(
+    model, batch: dict, cfg: PlannerConfig, gen: torch.Generator
+) -> tuple[dict, torch.Tensor]:
+    """The planner on a training batch: (its outputs, prev_used [B], which samples fused their
+    previous BEV). That BEV is lifted from the previous keyframe (no gradient), and withheld at
+    random so a stream's first frame plans too."""
     b = batch["images"].shape[0]
     prev_bev, has_prev = None, None
     if cfg.temporal:
-        keep = (torch.rand(b, generator=gen) >= cfg.prev_bev_drop).float() * batch["has_prev"]
+        keep = (torch.rand(b, generator=gen) >= cfg.prev_bev_drop).float().to(batch["has_prev"].device)
         core = model.module if isinstance(model, torch.nn.parallel.DistributedDataParallel) else model
         with torch.no_grad():
             prev_bev = core.lift_bev(batch["prev_images"], batch["ego2img"])
-        has_prev = keep
+        has_prev = keep * batch["has_prev"]
     out = model(batch["images"], batch["ego2img"], batch["command"], batch["ego_status"], prev_bev, has_prev)
-    return crit(out, batch | {"prev_used": has_prev if has_prev is not None else torch.zeros(b)})
+    return out, has_prev if has_prev is not None else torch.zeros(b)
+
+
+def planner_step(
+    model, crit, batch: dict, cfg: PlannerConfig, gen: torch.Generator
+) -> dict[str, torch.Tensor]:
+    out, prev_used = planner_forward(model, batch, cfg, gen)
+    return crit(out, batch | {"prev_used": prev_used})
 
 
 def ad_mlp_step(model, crit, batch: dict, cfg: ADMLPConfig, gen: torch.Generator) -> dict[str, torch.Tensor]:

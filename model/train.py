@@ -99,6 +99,53 @@ def stop_requested(local: bool, distributed: bool) -> bool:
     return bool(flag.item())
 
 
+class StepLog:
+    """What every trainer does after an optimiser step: on rank 0 the bar (the loss, the ``shown``
+    losses, samples/s) and a JSONL row every 20 steps with every loss; on every rank, whether
+    ``--minutes`` has run out (all ranks stop at the same step) and whether a checkpoint is due."""
+
+    def __init__(self, args, out_dir: Path, step: int, rank: int, distributed: bool, desc: str | None = None):
+        self.args, self.rank, self.distributed = args, rank, distributed
+        self.world = dist.get_world_size() if distributed else 1
+        self.log = open_log(out_dir / "metrics.jsonl", step, rank)
+        self.bar = None
+        if rank == 0:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=args.steps, initial=step, unit="step", smoothing=0.05, desc=desc)
+        self.start = self.last_save = self.t0 = time.time()
+        self.stop_at = min(args.steps, args.stop_at or args.steps)
+
+    def after(self, step: int, loss: torch.Tensor, losses: dict[str, torch.Tensor], lr: float,
+              shown: dict[str, str]) -> None:  # fmt: skip
+        """Record step ``step``; moves ``stop_at`` to it when the clock says stop."""
+        if self.rank == 0:
+            rate = self.args.batch_size * self.world / max(time.time() - self.t0, 1e-6)
+            self.t0 = time.time()
+            self.bar.set_postfix(loss=f"{loss.item():.3f}", **shown, samples_s=f"{rate:.1f}")
+            self.bar.update(1)
+            if step % 20 == 0 or step in (1, self.stop_at):
+                row = {"step": step, "loss": loss.item(), "lr": lr}
+                self.log.write(json.dumps(row | {k: v.item() for k, v in losses.items()}) + "\n")
+                self.log.flush()
+        minutes = self.args.minutes
+        if minutes is not None and stop_requested(time.time() - self.start > 60 * minutes, self.distributed):
+            self.stop_at = step
+
+    def save_due(self, step: int) -> bool:
+        """Rank 0, every ``--checkpoint-minutes`` and at the last step; marks it saved."""
+        due = time.time() - self.last_save > 60 * self.args.checkpoint_minutes or step == self.stop_at
+        if self.rank == 0 and due:
+            self.last_save = time.time()
+            return True
+        return False
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+        self.log.close()
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m model.train", description=__doc__.split("\n")[0])
     p.add_argument("--config", choices=sorted(MODELS), required=True, help="planner size, or AD-MLP")
@@ -168,16 +215,9 @@ def main(argv: list[str] | None = None) -> int:
                           drop_last=True)  # fmt: skip
 
     gen = torch.Generator()  # previous-BEV drops, reseeded per step so a resumed run draws the same
-    log = open_log(out_dir / "metrics.jsonl", step, rank)
-    bar = None
-    if rank == 0:
-        from tqdm import tqdm
-
-        bar = tqdm(total=args.steps, initial=step, unit="step", smoothing=0.05)
-    start = last_save = t0 = time.time()
-    stop_at = min(args.steps, args.stop_at or args.steps)
+    book = StepLog(args, out_dir, step, rank, distributed)
     model.train()
-    while step < stop_at:
+    while step < book.stop_at:
         epoch = step // per_epoch
         for batch in epoch_loader(epoch, 0 if distributed else step % per_epoch):
             batch = {k: v.to(args.device) for k, v in batch.items()}
@@ -190,31 +230,12 @@ def main(argv: list[str] | None = None) -> int:
             opt.step()
             sched.step()
             step += 1
-            if rank == 0:
-                rate = (
-                    args.batch_size
-                    * (dist.get_world_size() if distributed else 1)
-                    / max(time.time() - t0, 1e-6)
-                )
-                t0 = time.time()
-                bar.set_postfix(loss=f"{loss.item():.3f}", l1=f"{losses['plan_l1'].item():.2f}",
-                                samples_s=f"{rate:.1f}")  # fmt: skip
-                bar.update(1)
-                if step % 20 == 0 or step in (1, stop_at):
-                    row = {"step": step, "loss": loss.item(), "lr": sched.get_last_lr()[0]}
-                    log.write(json.dumps(row | {k: v.item() for k, v in losses.items()}) + "\n")
-                    log.flush()
-            late = args.minutes is not None and time.time() - start > 60 * args.minutes
-            if args.minutes is not None and stop_requested(late, distributed):
-                stop_at = step
-            if rank == 0 and (time.time() - last_save > 60 * args.checkpoint_minutes or step == stop_at):
+            book.after(step, loss, losses, sched.get_last_lr()[0], {"l1": f"{losses['plan_l1'].item():.2f}"})
+            if book.save_due(step):
                 save_checkpoint(ckpt, cfg, model, opt, sched, step, vars(args))
-                last_save = time.time()
-            if step >= stop_at or step % per_epoch == 0:
+            if step >= book.stop_at or step % per_epoch == 0:
                 break
-    if bar is not None:
-        bar.close()
-    log.close()
+    book.close()
     if distributed:
         dist.destroy_process_group()
     return 0

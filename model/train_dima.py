@@ -14,9 +14,7 @@ its BEAM cache (``model.mllm.cache``, written on first use), not two more encode
 from __future__ import annotations
 
 import argparse
-import json
 import sys
-import time
 from pathlib import Path
 
 import torch
@@ -33,7 +31,7 @@ from model.dima.step import dima_step
 from model.mllm.cache import BeamCache, ensure_cache
 from model.mllm.checkpoint import load_mllm
 from model.planner import upgrade_state_dict
-from model.train import build_optimizer, epoch_sampler, open_log, start_run, stop_requested
+from model.train import StepLog, build_optimizer, epoch_sampler, start_run
 from model.train_mllm import to_device
 
 TASKS = ("distill", "recon", "future", "edit", "dual")
@@ -131,17 +129,10 @@ def main(argv: list[str] | None = None) -> int:
     core = ddp.module if distributed else ddp
     provenance = {"init_from": str(args.init_from), "init_mllm": str(args.init_mllm), "args": vars(args)}
 
-    log = open_log(out_dir / "metrics.jsonl", step, rank)
-    bar = None
-    if rank == 0:
-        from tqdm import tqdm
-
-        bar = tqdm(total=args.steps, initial=step, unit="step", smoothing=0.05, desc=model.cfg.name)
     gen = torch.Generator()  # drops and masks: reseeded per step, so a resumed run draws the same
-    start = last_save = t0 = time.time()
-    stop_at = min(args.steps, args.stop_at or args.steps)
+    book = StepLog(args, out_dir, step, rank, distributed, desc=model.cfg.name)
     model.train()
-    while step < stop_at:
+    while step < book.stop_at:
         epoch = step // per_epoch
         data.epoch = epoch
         skip = 0 if distributed else (step % per_epoch) * args.batch_size
@@ -159,29 +150,15 @@ def main(argv: list[str] | None = None) -> int:
             opt.step()
             sched.step()
             step += 1
-            if rank == 0:
-                rate = args.batch_size * world / max(time.time() - t0, 1e-6)
-                t0 = time.time()
-                shown = {k: f"{losses[k].item():.3f}" for k in ("plan_l1", "lm_ce", "distill") if k in losses}
-                bar.set_postfix(loss=f"{loss.item():.3f}", **shown, samples_s=f"{rate:.1f}")
-                bar.update(1)
-                if step % 20 == 0 or step in (1, stop_at):
-                    row = {"step": step, "loss": loss.item(), "lr": sched.get_last_lr()[0]}
-                    log.write(json.dumps(row | {k: v.item() for k, v in losses.items()}) + "\n")
-                    log.flush()
-            late = args.minutes is not None and time.time() - start > 60 * args.minutes
-            if args.minutes is not None and stop_requested(late, distributed):
-                stop_at = step
-            if rank == 0 and (time.time() - last_save > 60 * args.checkpoint_minutes or step == stop_at):
+            shown = {k: f"{losses[k].item():.3f}" for k in ("plan_l1", "lm_ce", "distill") if k in losses}
+            book.after(step, loss, losses, sched.get_last_lr()[0], shown)
+            if book.save_due(step):
                 extra = {"optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
                          "rng": torch.get_rng_state()} | provenance  # fmt: skip
                 save_dima(ckpt, model, tokenizer, step, extra)
-                last_save = time.time()
-            if step >= stop_at or step % per_epoch == 0:
+            if step >= book.stop_at or step % per_epoch == 0:
                 break
-    if bar is not None:
-        bar.close()
-    log.close()
+    book.close()
     if distributed:
         dist.destroy_process_group()
     return 0

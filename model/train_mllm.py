@@ -11,9 +11,7 @@ The tokenizer is trained on the training split's QA (never val) unless ``--lm`` 
 from __future__ import annotations
 
 import argparse
-import json
 import sys
-import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -29,7 +27,7 @@ from model.mllm.criterion import MLLMCriterion
 from model.mllm.data import QADataset, make_collate, qa_pairs
 from model.mllm.lm import resolve
 from model.mllm.tokenizer import load_tokenizer, train_tokenizer
-from model.train import CHECKPOINT, build_optimizer, epoch_sampler, open_log, start_run, stop_requested
+from model.train import CHECKPOINT, StepLog, build_optimizer, epoch_sampler, start_run
 from model.world.reader import WorldReader
 
 
@@ -156,18 +154,11 @@ def main(argv: list[str] | None = None) -> int:
     provenance = {"encoder": {"path": str(args.init_from), "sha256": cache.meta["sha256"],
                               "version": cache.meta["version"]}, "args": vars(args)}  # fmt: skip
 
-    log = open_log(out_dir / "metrics.jsonl", step, rank)
-    bar = None
-    if rank == 0:
-        from tqdm import tqdm
-
-        bar = tqdm(total=args.steps, initial=step, unit="step", smoothing=0.05)
     gen = torch.Generator()  # scene drops, reseeded per step so a resumed run draws the same
-    start = last_save = t0 = time.time()
-    stop_at = min(args.steps, args.stop_at or args.steps)
+    book = StepLog(args, out_dir, step, rank, distributed)
     model.train()
     model.planner.eval()  # frozen: its batch norms keep their statistics
-    while step < stop_at:
+    while step < book.stop_at:
         epoch = step // per_epoch
         skip = 0 if distributed else (step % per_epoch) * args.batch_size
         sampler = epoch_sampler(data, args.seed, epoch, skip, distributed)
@@ -188,31 +179,15 @@ def main(argv: list[str] | None = None) -> int:
             opt.step()
             sched.step()
             step += 1
-            if rank == 0:
-                rate = args.batch_size * world / max(time.time() - t0, 1e-6)
-                t0 = time.time()
-                ce, l1 = losses["lm_ce"].item(), losses["llm_plan_l1"].item()
-                bar.set_postfix(
-                    loss=f"{loss.item():.3f}", ce=f"{ce:.3f}", l1=f"{l1:.2f}", samples_s=f"{rate:.1f}"
-                )
-                bar.update(1)
-                if step % 20 == 0 or step in (1, stop_at):
-                    row = {"step": step, "loss": loss.item(), "lr": sched.get_last_lr()[0]}
-                    log.write(json.dumps(row | {k: v.item() for k, v in losses.items()}) + "\n")
-                    log.flush()
-            late = args.minutes is not None and time.time() - start > 60 * args.minutes
-            if args.minutes is not None and stop_requested(late, distributed):
-                stop_at = step
-            if rank == 0 and (time.time() - last_save > 60 * args.checkpoint_minutes or step == stop_at):
+            shown = {"ce": f"{losses['lm_ce'].item():.3f}", "l1": f"{losses['llm_plan_l1'].item():.2f}"}
+            book.after(step, loss, losses, sched.get_last_lr()[0], shown)
+            if book.save_due(step):
                 extra = {"optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
                          "rng": torch.get_rng_state()} | provenance  # fmt: skip
                 save_mllm(ckpt, model, tokenizer, step, extra)
-                last_save = time.time()
-            if step >= stop_at or step % per_epoch == 0:
+            if step >= book.stop_at or step % per_epoch == 0:
                 break
-    if bar is not None:
-        bar.close()
-    log.close()
+    book.close()
     if distributed:
         dist.destroy_process_group()
     return 0

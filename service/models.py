@@ -63,6 +63,7 @@ class ServedModel:
         if DUAL in self.manifest["files"]:
             self._check(folder / DUAL)
             self.dual = ort.InferenceSession(str(folder / DUAL), opts, providers=["CPUExecutionProvider"])
+            self.dual_inputs = [i.name for i in self.dual.get_inputs()]
             self.dual_outputs = [o.name for o in self.dual.get_outputs()]
         m = self.manifest
         self.name, self.version = m["name"], m["version"] + ("-int8" if int8 else "")
@@ -94,8 +95,8 @@ class ServedModel:
     def run_dual(self, feed: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         """dual.onnx on a feed (``feed``'s inputs; it takes no ego status): trajectory,
         mllm_trajectory and bev, by name."""
-        names = [i.name for i in self.dual.get_inputs()]
-        return dict(zip(self.dual_outputs, self.dual.run(None, {k: feed[k] for k in names}), strict=True))
+        out = self.dual.run(None, {k: feed[k] for k in self.dual_inputs})
+        return dict(zip(self.dual_outputs, out, strict=True))
 
     def run(self, frames: list[PlanInput]) -> list[dict[str, np.ndarray]]:
         """Plan a batch: one dict of output arrays (batch axis dropped) per frame, in order."""

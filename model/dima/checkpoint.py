@@ -5,13 +5,12 @@ over the trained encoder (what ``model.evaluate_vqa`` and ``/ask`` read)."""
 
 from __future__ import annotations
 
-import os
 from dataclasses import replace
 from pathlib import Path
 
 import torch
 
-from model.checkpoint import save_checkpoint
+from model.checkpoint import atomic_save, save_checkpoint
 from model.config import PlannerConfig
 from model.dima.config import DiMAConfig
 from model.dima.model import DiMA
@@ -34,10 +33,7 @@ def save_dima(path: Path, model: DiMA, tokenizer, step: int = 0, extra: dict | N
         "model": model.state_dict(),
         "step": step,
     } | (extra or {})
-    path = Path(path)
-    tmp = path.with_suffix(".tmp")
-    torch.save(state, tmp)
-    os.replace(tmp, path)
+    atomic_save(state, path)
 
 
 def load_dima(path: str | Path, map_location: str = "cpu") -> tuple[DiMA, object, dict]:
@@ -59,13 +55,9 @@ def save_parts(
     cfg = replace(model.planner.cfg, name=model.cfg.name)
     save_checkpoint(Path(planner_path), cfg, model.planner, step=step, args=args)
     if mllm_path is not None:
-        mllm = model.mllm
-        kept = mllm.cfg, mllm.planner_cfg
-        mllm.cfg, mllm.planner_cfg = replace(mllm.cfg, name=f"{model.cfg.name}_mllm"), cfg
-        try:
-            save_mllm(Path(mllm_path), mllm, tokenizer, step)
-        finally:
-            mllm.cfg, mllm.planner_cfg = kept
+        named = {"config": replace(model.mllm.cfg, name=f"{model.cfg.name}_mllm").to_dict(),
+                 "planner_config": cfg.to_dict()}  # fmt: skip
+        save_mllm(Path(mllm_path), model.mllm, tokenizer, step, named)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -14,31 +14,14 @@ from torch import Tensor
 from model.dima.criterion import DiMACriterion, answer_ce, distill_kl, plan_l1, token_mse
 from model.dima.heads import add_features, edit_agents, mask_bev
 from model.dima.model import DiMA
-
-
-def vision_pass(model: DiMA, batch: dict, gen: torch.Generator) -> tuple[dict, Tensor | None]:
-    """The planner on the batch (stage 1's ``planner_step``): its outputs and which samples fused
-    their previous BEV (None without temporal fusion)."""
-    planner, cfg = model.planner, model.planner.cfg
-    b = batch["images"].shape[0]
-    prev_bev = has_prev = None
-    if cfg.temporal:
-        has_prev = (torch.rand(b, generator=gen) >= cfg.prev_bev_drop).float().to(batch["images"].device)
-        has_prev = has_prev * batch["has_prev"]
-        with torch.no_grad():
-            prev_bev = planner.lift_bev(batch["prev_images"], batch["ego2img"])
-    out = planner(
-        batch["images"], batch["ego2img"], batch["command"], batch["ego_status"], prev_bev, has_prev
-    )
-    return out, has_prev
+from model.families import planner_forward
 
 
 def dima_step(model: DiMA, crit: DiMACriterion, batch: dict, gen: torch.Generator) -> dict[str, Tensor]:
     """The unweighted losses of one batch (``crit.total`` weighs them)."""
     cfg, tasks = model.cfg, model.cfg.tasks
-    out, has_prev = vision_pass(model, batch, gen)
+    out, prev_used = planner_forward(model.planner, batch, model.planner.cfg, gen)  # as stage 1 runs it
     b = batch["images"].shape[0]
-    prev_used = has_prev if has_prev is not None else torch.zeros(b)
     losses = crit.planner(out, batch | {"prev_used": prev_used})
     if not tasks.mllm:
         return losses

@@ -4,13 +4,13 @@ the encoder) is stored; the base LM is read again from ``cfg.lm.pretrained``."""
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import torch
 from tokenizers import Tokenizer
 from transformers import PreTrainedTokenizerFast
 
+from model.checkpoint import atomic_save
 from model.config import PlannerConfig
 from model.mllm.config import MLLMConfig
 from model.mllm.model import MLLM
@@ -50,10 +50,7 @@ def save_mllm(path: Path, model: MLLM, tokenizer, step: int = 0, extra: dict | N
         "model": stored_weights(model),
         "step": step,
     } | (extra or {})
-    path = Path(path)
-    tmp = path.with_suffix(".tmp")
-    torch.save(state, tmp)
-    os.replace(tmp, path)
+    atomic_save(state, path)
 
 
 def load_mllm(path: str | Path, map_location: str = "cpu") -> tuple[MLLM, object, dict]:
