@@ -7,7 +7,9 @@ the batcher serves only when no /plan frame waits). It takes a request only when
 of it, at the model's measured cost per frame, leaves it time to finish within its deadline: for
 a /plan frame the /plan frames already in and one bulk slice; for bulk rows everything. Otherwise
 it is refused at once (503 with Retry-After) instead of queueing into a slow 504: under overload
-the refusals cost microseconds and the admitted requests still meet their deadlines.
+the refusals cost microseconds and the admitted requests still meet their deadlines. A dual-mode
+/plan frame (``dual``) counts as a /plan frame at its own measured cost: its graph runs both
+branches, on the same inference thread.
 """
 
 from __future__ import annotations
@@ -27,13 +29,16 @@ class Overloaded(Exception):
 
 class Admission:
     def __init__(self, capacity: int, frame_s: float, decode_s: float = 0.0, decode_threads: int = 1,
-                 bulk_slice: int = 4):  # fmt: skip
+                 bulk_slice: int = 4, dual_s: float | None = None):  # fmt: skip
         """``frame_s``: inference seconds per frame to start from (the warm-up's); ``decode_s``:
         decode seconds per /plan frame (six images), shared by ``decode_threads`` threads;
-        ``bulk_slice``: the most bulk rows in one batch (what a /plan frame may wait behind)."""
+        ``bulk_slice``: the most bulk rows in one batch (what a /plan frame may wait behind);
+        ``dual_s``: inference seconds per dual-mode frame (None: the model has no dual graph)."""
         self.capacity, self.frame_s, self.decode_s = capacity, frame_s, decode_s
         self.decode_threads, self.bulk_slice = decode_threads, bulk_slice
-        self.in_system = 0  # /plan frames
+        self.dual_s = frame_s if dual_s is None else dual_s
+        self.in_system = 0  # /plan frames, dual ones included
+        self.dual = 0  # of which dual-mode
         self.bulk = 0  # V2 rows; admission and costs are all kept on the event loop: no lock
 
     @property
@@ -46,45 +51,56 @@ class Admission:
         """Frames admitted and not yet answered, both lanes."""
         return self.in_system + self.bulk
 
-    def backlog_s(self, frames: int = 0, bulk: bool = False) -> float:
-        """Estimated seconds until ``frames`` more frames of a lane would be done."""
-        if bulk:
-            return (self.frames + frames) * self.cost_s
-        slice_s = min(self.bulk, self.bulk_slice) * self.frame_s  # one bulk batch may be running
-        return (self.in_system + frames) * self.cost_s + slice_s
+    @property
+    def dual_cost_s(self) -> float:
+        return self.dual_s + self.decode_s / self.decode_threads
 
-    def admit(self, frames: int, remaining_s: float, bulk: bool = False) -> None:
-        """Take ``frames`` in, or raise Overloaded. Call ``release`` when they are done."""
+    def backlog_s(self, frames: int = 0, bulk: bool = False, dual: bool = False) -> float:
+        """Estimated seconds until ``frames`` more frames of a lane would be done."""
+        duals = (self.dual + frames * dual) * (self.dual_cost_s - self.cost_s)  # what dual adds
+        if bulk:
+            return (self.frames + frames) * self.cost_s + duals
+        slice_s = min(self.bulk, self.bulk_slice) * self.frame_s  # one bulk batch may be running
+        return (self.in_system + frames) * self.cost_s + duals + slice_s
+
+    def admit(self, frames: int, remaining_s: float, bulk: bool = False, dual: bool = False) -> None:
+        """Take ``frames`` in (``dual``: /plan frames in dual mode), or raise Overloaded. Call
+        ``release`` with the same lane when they are done."""
         held = self.bulk if bulk else self.in_system
         if held + frames > self.capacity:
             lane = "bulk (V2) " if bulk else ""
             raise Overloaded("queue_full", f"{held} {lane}frames in the system (capacity "
                              f"{self.capacity}); retry shortly", self._retry_after())  # fmt: skip
-        if held and self.backlog_s(frames, bulk) > HEADROOM * remaining_s:
-            est, left = self.backlog_s(frames, bulk) * 1e3, remaining_s * 1e3
+        if held and self.backlog_s(frames, bulk, dual) > HEADROOM * remaining_s:
+            est, left = self.backlog_s(frames, bulk, dual) * 1e3, remaining_s * 1e3
             msg = f"the backlog would take ~{est:.0f} ms, past the {left:.0f} ms left; retry shortly"
             raise Overloaded("overloaded", msg, self._retry_after())
         if bulk:
             self.bulk += frames
         else:
             self.in_system += frames
+            self.dual += frames * dual
 
-    def release(self, frames: int, bulk: bool = False) -> None:
+    def release(self, frames: int, bulk: bool = False, dual: bool = False) -> None:
         if bulk:
             self.bulk -= frames
         else:
             self.in_system -= frames
+            self.dual -= frames * dual
 
     @contextmanager
-    def slot(self, frames: int, remaining_s: float, bulk: bool = False):
-        self.admit(frames, remaining_s, bulk)
+    def slot(self, frames: int, remaining_s: float, bulk: bool = False, dual: bool = False):
+        self.admit(frames, remaining_s, bulk, dual)
         try:
             yield
         finally:
-            self.release(frames, bulk)
+            self.release(frames, bulk, dual)
 
-    def observe_batch(self, frames: int, seconds: float) -> None:
-        self.frame_s += EWMA * (seconds / frames - self.frame_s)
+    def observe_batch(self, frames: int, seconds: float, dual: bool = False) -> None:
+        if dual:
+            self.dual_s += EWMA * (seconds / frames - self.dual_s)
+        else:
+            self.frame_s += EWMA * (seconds / frames - self.frame_s)
 
     def observe_decode(self, seconds: float) -> None:
         self.decode_s += EWMA * (seconds - self.decode_s)

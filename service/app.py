@@ -115,6 +115,25 @@ class RequestMetrics:
             metrics.request.labels(*labels).observe(time.perf_counter() - t0)
 
 
+class ServedBy:
+    """Pure ASGI middleware: every response names the replica that answered (``X-Served-By``),
+    so a client behind a balancer sees where its stream's state lives."""
+
+    def __init__(self, app, replica: str):
+        self.app, self.header = app, (b"x-served-by", replica.encode("latin-1", "replace"))
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] != "http":
+            return await self.app(scope, receive, send)
+
+        async def send_named(message):
+            if message["type"] == "http.response.start":
+                message = message | {"headers": [*message.get("headers", []), self.header]}
+            await send(message)
+
+        await self.app(scope, receive, send_named)
+
+
 class Intake:
     """Pure ASGI middleware, before any body is read: a request without the API key (where one
     is set) gets 401; while draining (SIGTERM, ``service.server``) new work gets 503; one beyond
@@ -261,4 +280,5 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.openapi = openapi
     app.add_middleware(Intake, limit=int(settings.max_body_mb * 2**20), state=state, endpoints=endpoints)
     app.add_middleware(RequestMetrics, state=state, endpoints=endpoints)
+    app.add_middleware(ServedBy, replica=settings.replica)  # outermost: refusals are named too
     return app

@@ -40,11 +40,12 @@ def at_the_door(state: AppState, template: str, scope: dict, headers: dict[bytes
         name = (query.get("model") or [state.settings.default_model])[0]
         if name not in state.admission:
             return None, _nothing  # the router answers 404
+        dual = (query.get("mode") or [""])[0] == "dual" and name in state.dual_batchers  # else a 409 or 422
         try:
-            state.admission[name].admit(1, deadline_s)
+            state.admission[name].admit(1, deadline_s, dual=dual)
         except Overloaded as err:
             return refused(name, err), _nothing
-        return None, lambda: state.admission[name].release(1)
+        return None, lambda: state.admission[name].release(1, dual=dual)
     if template in ASK:
         if state.ask is None:
             return None, _nothing  # the router answers why not

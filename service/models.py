@@ -123,13 +123,15 @@ class ServedModel:
         feed["images"] = np.ascontiguousarray(feed["images"])
         return {k: feed[k] for k in self.inputs}
 
-    def warmup(self, runs: int, batch: int = 1) -> None:
+    def warmup(self, runs: int, batch: int = 1, dual: bool = False) -> None:
+        """``runs`` batches of blank frames through planner.onnx, or dual.onnx with ``dual``."""
         h, w = self.image_size
         frame = PlanInput(np.zeros((6, h, w, 3), np.uint8), self.default_ego2img, 2, np.zeros(3, np.float32))
         for _ in range(runs):
-            self.run([frame] * batch)
-            if self.dual is not None:
+            if dual:
                 self.run_dual(self.feed([frame] * batch))
+            else:
+                self.run([frame] * batch)
 
 
 def load_model(model_dir: Path, name: str, threads: int, int8: bool = False) -> ServedModel:

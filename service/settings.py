@@ -6,6 +6,7 @@ several apps in one process each get their own.
 
 from __future__ import annotations
 
+import socket
 from pathlib import Path
 
 from pydantic import Field, SecretStr
@@ -19,6 +20,10 @@ class Settings(BaseSettings):
     models: list[str] = Field(["tiny", "base"], description="which model folders to load")
     default_model: str = Field("tiny", description="served when a request names no model")
     host: str = Field("127.0.0.1", description="bind address")
+    replica: str = Field(
+        default_factory=socket.gethostname, min_length=1, max_length=253,
+        description="this replica's name, sent in each response's X-Served-By (a pod's hostname is its name)",
+    )  # fmt: skip
     port: int = Field(8000, ge=0, le=65535, description="bind port (0: any free port)")
     ort_threads: int = Field(2, ge=1, le=64, description="ONNX Runtime intra-op threads per session")
     int8: bool = Field(False, description="serve each model's int8 graph (make quantize-NAME)")

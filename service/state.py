@@ -92,8 +92,14 @@ class AppState:
             if s.warmup_runs:  # once at the largest batch: ONNX Runtime's arena keeps its peak from the
                 # start, instead of growing in steps the first time load makes a large batch (soak: +11%)
                 await loop.run_in_executor(self.inference, model.warmup, 1, s.max_batch)
+            dual_s = None
+            if model.dual is not None and s.warmup_runs:  # warmed the same way: its own cost to start from
+                t = time.perf_counter()
+                await loop.run_in_executor(self.inference, model.warmup, s.warmup_runs, 1, True)
+                dual_s = (time.perf_counter() - t) / s.warmup_runs
+                await loop.run_in_executor(self.inference, model.warmup, 1, s.max_batch, True)
             self.admission[name] = Admission(s.queue_size, frame_s, decode_threads=s.decode_threads,
-                                             bulk_slice=max(1, s.max_batch // 2))  # fmt: skip
+                                             bulk_slice=max(1, s.max_batch // 2), dual_s=dual_s)  # fmt: skip
             batcher = MicroBatcher(model.run_feed, self.inference, s.max_batch, s.max_batch_delay_ms / 1e3,
                                    on_batch=self._batch_observer(name))  # fmt: skip
             batcher.start()
@@ -138,8 +144,7 @@ class AppState:
     def _batch_observer(self, name: str, mode: str = "vision"):
         def observe(size: int, seconds: float) -> None:  # in the event loop, after each batch
             self.metrics.batch.labels(name, mode).observe(size)
-            if mode == "vision":  # the admission's cost model is the planner's; dual runs more
-                self.admission[name].observe_batch(size, seconds)
+            self.admission[name].observe_batch(size, seconds, dual=mode == "dual")
 
         return observe
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 import time
 from typing import Annotated, Literal
 
-from fastapi import APIRouter, Query, Request
+from fastapi import APIRouter, Header, Query, Request
 
 from service.deps import AuthDep, ReadyDep
 from service.openapi import PLAN_BODY, errors
@@ -30,6 +30,15 @@ async def post_plan(
         Query(description="vision: the planner alone; dual: both branches (models with dual.onnx)"),
     ] = "vision",
     include: Annotated[str, Query(description="comma-separated extras: agents, map")] = "",
+    x_stream_id: Annotated[
+        str | None,
+        Header(
+            min_length=1,
+            max_length=128,
+            description="the stream id, for balancers that hash on a header "
+            "(the body need not be parsed to route a vehicle to the replica holding its state)",
+        ),
+    ] = None,  # fmt: skip
 ) -> PlanResponse:
     t0 = getattr(request.state, "t0", None) or time.perf_counter()  # arrival, set at the door
     name = model or state.settings.default_model
@@ -48,5 +57,16 @@ async def post_plan(
     else:
         body = await read_json(request, PlanJSON)
         meta, frames = PlanMeta(**body.model_dump(exclude={"images"})), b64_frames(body.images)
+    meta = with_stream_header(meta, x_stream_id)
     # admitted at the door (``service.gate``), before the body arrived
     return await plan(state, name, meta, frames, extras, t0, mode)
+
+
+def with_stream_header(meta: PlanMeta, header: str | None) -> PlanMeta:
+    """The stream id from ``X-Stream-Id`` where the body names none; both must agree when both name one."""
+    if header is None or header == meta.stream_id:
+        return meta
+    if meta.stream_id is not None:
+        raise ApiError(422, "stream_id_conflict", f"X-Stream-Id {header!r} and meta's stream_id "
+                       f"{meta.stream_id!r} differ: send one, or the same in both")  # fmt: skip
+    return meta.model_copy(update={"stream_id": header})

@@ -38,3 +38,23 @@ def test_costs_follow_what_is_measured():
         a.observe_batch(frames=4, seconds=0.04)
         a.observe_decode(0.01)
     assert a.frame_s == pytest.approx(0.01, rel=0.01) and a.decode_s == pytest.approx(0.01, rel=0.01)
+
+
+def test_dual_frames_count_at_their_own_measured_cost():
+    a = Admission(capacity=1000, frame_s=0.02, dual_s=0.06)
+    for _ in range(20):  # 20 vision frames: 0.4 s of backlog, admitted within 2 s
+        a.admit(1, remaining_s=2.0)
+    assert a.backlog_s(1) == pytest.approx(21 * 0.02)
+    assert a.backlog_s(1, dual=True) == pytest.approx(20 * 0.02 + 0.06)
+    for _ in range(6):  # each dual frame costs 3 vision frames of backlog
+        a.admit(1, remaining_s=2.0, dual=True)
+    assert a.in_system == 26 and a.dual == 6
+    assert a.backlog_s() == pytest.approx(20 * 0.02 + 6 * 0.06)
+    with pytest.raises(Overloaded):  # 0.76 + 0.06 > 80% of 1 s; as a vision frame it would fit
+        a.admit(1, remaining_s=1.0, dual=True)
+    a.admit(1, remaining_s=1.0)
+    a.release(6, dual=True)
+    assert a.dual == 0 and a.backlog_s() == pytest.approx(21 * 0.02)
+    for _ in range(100):  # the cost follows its own batches, and leaves the planner's alone
+        a.observe_batch(frames=2, seconds=0.2, dual=True)
+    assert a.dual_s == pytest.approx(0.1, rel=0.01) and a.frame_s == pytest.approx(0.02)

@@ -52,6 +52,22 @@ def test_stream_fuses_the_previous_frame(server, scene_jpegs):
     assert 'dima_stream_states{model="tiny"} 1.0' in metrics
 
 
+def test_stream_id_header_fuses_as_the_body_field_and_each_response_names_its_replica(server, scene_jpegs):
+    head = {"X-Stream-Id": "car-hdr"}
+    first = post(server, scene_jpegs[0], headers=head)
+    second = post(server, scene_jpegs[1], headers=head)
+    assert first.status_code == second.status_code == 200, second.text
+    assert second.json()["stream_id"] == "car-hdr" and second.json()["used_previous_frame"]
+    # the body's own id fuses with the header's: one stream, however it is named
+    third = post(server, scene_jpegs[2], {**META, "stream_id": "car-hdr"}, headers=head).json()
+    assert third["used_previous_frame"]
+    clash = post(server, scene_jpegs[3], {**META, "stream_id": "car-other"}, headers=head)
+    assert clash.status_code == 422 and clash.json()["reason"] == "stream_id_conflict"
+    assert "car-other" in clash.json()["detail"]
+    for r in (first, clash, httpx.get(f"{server.url}/healthz")):  # answers and refusals alike
+        assert r.headers["x-served-by"] == server.settings.replica
+
+
 def test_stream_timestamps_fuse_only_the_next_keyframe(server, scene_jpegs):
     def send(k: int, t: float) -> dict:
         return post(server, scene_jpegs[k], {**META, "stream_id": "car-ts", "timestamp": t}).json()
