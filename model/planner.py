@@ -167,6 +167,18 @@ def upgrade_state_dict(state: dict, prefix: str = "") -> dict:
     return out
 
 
+def resize_bev_grid(state: dict, bev_size: tuple[int, int], prefix: str = "") -> dict:
+    """A planner's weights for another BEV grid: the lifter's positional embedding [C, nx, ny]
+    resampled bilinearly to ``bev_size`` (the only weight shaped by the grid), so an encoder study
+    starts from trained weights rather than from scratch."""
+    key = f"{prefix}encoder.lift.pos"
+    pos = state[key]
+    if tuple(pos.shape[1:]) == tuple(bev_size):
+        return state
+    resized = F.interpolate(pos.unsqueeze(0), size=tuple(bev_size), mode="bilinear", align_corners=False)
+    return state | {key: resized[0]}
+
+
 class SceneEncoder(nn.Module):
     """Frames -> the BEAM tokens' B, A, M (the ego token E comes from the planning head), the
     perception heads and the next frame's stream state."""

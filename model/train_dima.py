@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import torch
@@ -30,7 +31,7 @@ from model.dima.data import DiMADataset, make_collate
 from model.dima.step import dima_step
 from model.mllm.cache import BeamCache, ensure_cache
 from model.mllm.checkpoint import load_mllm
-from model.planner import upgrade_state_dict
+from model.planner import resize_bev_grid, upgrade_state_dict
 from model.train import StepLog, build_optimizer, epoch_sampler, start_run
 from model.train_mllm import to_device
 
@@ -47,6 +48,14 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--control", action="store_true", help="no MLLM: stage 1 continued, the control")
     for task in TASKS:
         p.add_argument(f"--no-{task}", action="store_true", help=f"leave out the {task} task")
+    p.add_argument(
+        "--bev-size",
+        type=int,
+        nargs=2,
+        metavar=("NX", "NY"),
+        default=None,
+        help="the encoder study: retrain the planner on another BEV grid (with --control)",
+    )
     p.add_argument("--mask-ratio", type=float, default=DiMAConfig.mask_ratio)
     p.add_argument("--max-text", type=int, default=96, help="prompt + answer tokens kept per sequence")
     p.add_argument("--steps", type=int, default=4000)
@@ -81,9 +90,18 @@ def setup(args, ckpt: Path):
     planner_cfg = config_from(planner_state)
     if planner_cfg.to_dict() | {"name": ""} != mllm.planner_cfg.to_dict() | {"name": ""}:
         raise ValueError(f"{args.init_mllm} reads another encoder than {args.init_from}")
+    weights = upgrade_state_dict(planner_state["model"])
+    if args.bev_size:  # the MLLM's Q-formers and the future-BEV cache know one grid: the control's alone
+        if not args.control:
+            raise ValueError("--bev-size trains the control only: the MLLM reads the grid it was trained on")
+        planner_cfg = replace(planner_cfg, bev_size=tuple(args.bev_size))
+        weights = resize_bev_grid(weights, planner_cfg.bev_size)
     model = build_dima(stage2_config(args, planner_cfg.name), mllm.cfg, planner_cfg, tokenizer)
-    model.mllm.load_state_dict(mllm.state_dict())
-    model.planner.load_state_dict(upgrade_state_dict(planner_state["model"]))
+    ours = {k: v for k, v in mllm.state_dict().items() if not k.startswith("planner.")}
+    loaded = model.mllm.load_state_dict(ours, strict=False)  # the planner's weights come next
+    if loaded.unexpected_keys or any(not k.startswith("planner.") for k in loaded.missing_keys):
+        raise ValueError(f"{args.init_mllm} does not fit the MLLM: {loaded}")
+    model.planner.load_state_dict(weights)
     return model, tokenizer, None
 
 

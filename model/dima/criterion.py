@@ -17,9 +17,15 @@ from model.mllm.criterion import MLLMCriterion
 def distill_kl(student: Tensor, teacher: Tensor, tau: float = 1.0, weight: Tensor | None = None) -> Tensor:
     """KL(P_teacher || P_student), each P a softmax over the channels of features [B, C] at
     temperature ``tau`` (times tau^2, so the gradient scale does not depend on it); mean over
-    the batch, weighted by ``weight`` [B] if given. Zero for identical features."""
-    log_s = F.log_softmax(student / tau, -1)
-    log_t = F.log_softmax(teacher / tau, -1)
+    the batch, weighted by ``weight`` [B] if given. Zero for identical features.
+
+    Each sample's features are standardised over their channels first, so that ``tau`` sets the
+    softmax's sharpness whatever the width's scale (an LM's hidden states and ``p_vis`` differ
+    in scale by training, not by meaning). The teacher is detached: it teaches and is not pulled
+    toward the student (the pilot let both move, and the term collapsed to 0.01 without moving
+    the planner)."""
+    log_s = F.log_softmax(F.layer_norm(student, student.shape[-1:]) / tau, -1)
+    log_t = F.log_softmax(F.layer_norm(teacher.detach(), teacher.shape[-1:]) / tau, -1)
     kl = (log_t.exp() * (log_t - log_s)).sum(-1) * tau**2  # [B]
     return weighted_mean(kl, weight)
 

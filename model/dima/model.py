@@ -2,7 +2,7 @@
 
     frames --scene encoder + planning transformer (the vision planner)--> BEAM tokens, p_vis, plan
     BEAM tokens --the MLLM (Q-formers, causal LM)--> penultimate hidden states
-        at PLAN: the LLM's ego features --> the LLM planning head; distilled into p_vis
+        at PLAN: the LLM's ego features --> the LLM planning head; taught to p_vis (projected)
         at the BEV positions --> masked-BEV reconstruction, future BEV (t+1, t+2)
         at the agent positions, after an agent is added or removed --> the edited scene's plan
     dual: max(p_vis, LLM ego features) --> both planning heads
@@ -30,8 +30,9 @@ class DiMA(nn.Module):
         self.planner = mllm.planner.requires_grad_(True)  # the MLLM's tokenizer, trained from here on
         p, m = self.planner.cfg, mllm.cfg
         h = lm_width(mllm.lm)
-        self.to_vis = nn.Linear(h, p.dim)  # LLM ego features -> p_vis's width: P_llm, and dual's pooling
+        self.to_vis = nn.Linear(h, p.dim)  # LLM ego features -> p_vis's width: dual's vision-head pooling
         self.to_llm = nn.Linear(p.dim, h)  # p_vis -> the LM's width: dual's pooling for the LLM head
+        self.distill_proj = nn.Linear(p.dim, h)  # p_vis -> the LM's width, where the LLM teaches it
         self.mask_token = nn.Parameter(torch.zeros(p.dim))
         self.recon_head = BevDecoder(m.bev_tokens, h, p.dim, m.qformer_heads)
         self.future_head = BevDecoder(m.bev_tokens, h, p.dim, m.qformer_heads, outputs=2)

@@ -31,7 +31,8 @@ def dima_step(model: DiMA, crit: DiMACriterion, batch: dict, gen: torch.Generato
     llm_plan = model.mllm.plan(qa["ego_features"], command)
     losses |= crit.mllm({"text_logits": qa["text_logits"], "trajectory": llm_plan["trajectory"]}, batch)
     if tasks.distill:  # only where the LLM saw the scene: a blind sample's features hold no scene
-        losses["distill"] = distill_kl(out["p_vis"], model.to_vis(qa["ego_features"]), cfg.distill_tau, keep)
+        student = model.distill_proj(out["p_vis"])  # [B, H]: the student carries the projection
+        losses["distill"] = distill_kl(student, qa["ego_features"], cfg.distill_tau, keep)
     if tasks.future:
         pred = model.future_head(qa["hidden"][:, model.positions("bev")])  # [B, N, 2C]
         pred = pred.unflatten(-1, (2, -1)).transpose(1, 2)  # [B, 2, N, C]

@@ -31,6 +31,19 @@ def test_distill_kl_is_zero_for_identical_features_and_grows_with_the_gap():
     assert distill_kl(far, f, weight=torch.tensor([0.0, 1, 1, 1])).item() == pytest.approx(0.0, abs=1e-6)
 
 
+def test_distill_kl_teaches_the_student_only_whatever_the_features_scale():
+    torch.manual_seed(0)
+    student = torch.randn(4, 16, requires_grad=True)
+    teacher = torch.randn(4, 16, requires_grad=True)
+    distill_kl(student, teacher).backward()
+    assert teacher.grad is None and student.grad.abs().sum() > 0
+    # the temperature sets the softmax's sharpness, not the width's magnitude: a student 10x the
+    # teacher's scale matches it, one of another pattern does not
+    f = torch.randn(4, 16)
+    assert distill_kl(10 * f, f).item() == pytest.approx(0.0, abs=1e-5)
+    assert distill_kl(10 * torch.randn(4, 16), f).item() > 0.1
+
+
 def test_token_mse_and_plan_l1_are_zero_when_perfect_and_grow_with_the_error():
     target = torch.randn(2, 2, 10, 8)
     assert token_mse(target, target).item() == 0.0

@@ -51,6 +51,26 @@ def test_control_trains_the_planner_alone(tmp_path, mllm_world, encoder_ckpt, ml
     assert model.cfg.name == "tiny_control"
 
 
+def test_the_encoder_study_retrains_the_control_on_a_finer_grid(tmp_path, mllm_world, encoder_ckpt, mllm_run):
+    planner, _ = load_model(encoder_ckpt)
+    nx, ny = planner.cfg.bev_size
+    out = run(tmp_path, mllm_world, encoder_ckpt, mllm_run, "fine", "--control", "--bev-size", str(2 * nx),
+              str(2 * ny), "--name", "tiny_fine_control")  # fmt: skip
+    model, _, _ = load_dima(out / "checkpoint.pt")
+    assert model.planner.cfg.bev_size == (2 * nx, 2 * ny) and model.cfg.name == "tiny_fine_control"
+    pos = model.planner.encoder.lift.pos
+    assert pos.shape[1:] == (2 * nx, 2 * ny)
+    # the grid's embedding started from the trained one, resampled: its mean barely moved in 2 steps
+    old = planner.encoder.lift.pos
+    assert torch.allclose(pos.mean((1, 2)), old.mean((1, 2)), atol=0.02)
+    # every other weight started from the stage-1 checkpoint (same names, same shapes)
+    assert set(model.planner.state_dict()) == set(planner.state_dict())
+    # the MLLM reads one grid: the study trains the control alone
+    args = ["--init-from", str(encoder_ckpt), "--init-mllm", str(mllm_run), "--data", str(mllm_world),
+            "--out", str(tmp_path / "refused"), "--bev-size", str(2 * nx), str(2 * ny)]  # fmt: skip
+    assert main(args) == 2
+
+
 def test_resume_reproduces_the_next_step(tmp_path, mllm_world, encoder_ckpt, mllm_run):
     straight = run(tmp_path, mllm_world, encoder_ckpt, mllm_run, "straight")
     stopped = run(tmp_path, mllm_world, encoder_ckpt, mllm_run, "stopped", "--stop-at", "1")
