@@ -90,6 +90,15 @@ def open_log(path: Path, step: int, rank: int):
     return open(path, "a")  # noqa: SIM115 (kept open for the run)
 
 
+def logged_seconds(path: Path) -> float:
+    """Training seconds a run's log holds so far (its last row's ``elapsed_s``; 0 for a new run),
+    so a resumed run's clock counts every sitting: the budget a run is reported with."""
+    if not path.exists():
+        return 0.0
+    rows = path.read_text().splitlines()
+    return float(json.loads(rows[-1]).get("elapsed_s", 0.0)) if rows else 0.0
+
+
 def stop_requested(local: bool, distributed: bool) -> bool:
     """Every rank stops at the same step, when rank 0's clock says so (or ranks would hang)."""
     if not distributed:
@@ -115,6 +124,7 @@ class StepLog:
             self.bar = tqdm(total=args.steps, initial=step, unit="step", smoothing=0.05, desc=desc)
         self.start = self.last_save = self.t0 = time.time()
         self.stop_at = min(args.steps, args.stop_at or args.steps)
+        self.before_s = logged_seconds(out_dir / "metrics.jsonl") if rank == 0 else 0.0  # earlier sittings
 
     def after(self, step: int, loss: torch.Tensor, losses: dict[str, torch.Tensor], lr: float,
               shown: dict[str, str]) -> None:  # fmt: skip
@@ -125,7 +135,8 @@ class StepLog:
             self.bar.set_postfix(loss=f"{loss.item():.3f}", **shown, samples_s=f"{rate:.1f}")
             self.bar.update(1)
             if step % 20 == 0 or step in (1, self.stop_at):
-                row = {"step": step, "loss": loss.item(), "lr": lr}
+                row = {"step": step, "loss": loss.item(), "lr": lr,
+                       "elapsed_s": round(self.before_s + time.time() - self.start, 1)}  # fmt: skip
                 self.log.write(json.dumps(row | {k: v.item() for k, v in losses.items()}) + "\n")
                 self.log.flush()
         minutes = self.args.minutes

@@ -42,6 +42,8 @@ def test_resume_continues_exactly(data, tmp_path):
     log = (tmp_path / "split" / "metrics.jsonl").read_text().splitlines()
     steps = [json.loads(line)["step"] for line in log]
     assert steps == sorted(set(steps)) and steps[-1] == 6  # one row per logged step, across the resume
+    clock = [json.loads(line)["elapsed_s"] for line in log]  # the run's training time, every sitting
+    assert clock == sorted(clock) and clock[0] >= 0
     a, _ = load_model(tmp_path / "whole" / "checkpoint.pt")
     b, state = load_model(tmp_path / "split" / "checkpoint.pt")
     assert state["step"] == 6
