@@ -26,7 +26,7 @@ from functools import partial
 import httpx
 from tqdm import tqdm
 
-from loadtest import ask, cli, fuzz, overload, report, soak
+from loadtest import ask, capacity, cli, fuzz, overload, report, soak
 from loadtest.closedloop import run_locust
 from loadtest.frames import Bodies, camera_frames, load_keyframes, model_frames
 from loadtest.observe import CpuMeter, breakdown, machine, scrape, wait_idle
@@ -285,6 +285,8 @@ def main(argv: list[str] | None = None) -> int:
             return soak.main(args)
         if args.cmd == "ask":
             return ask.main(args)
+        if args.cmd == "capacity":
+            return capacity.main(args)
         return compare(args, argv)
     except Refused as err:
         print(f"python -m loadtest: error: {err}", file=sys.stderr)
