@@ -167,11 +167,11 @@ def upgrade_state_dict(state: dict, prefix: str = "") -> dict:
     return out
 
 
-def resize_bev_grid(state: dict, bev_size: tuple[int, int], prefix: str = "") -> dict:
+def resize_bev_grid(state: dict, bev_size: tuple[int, int]) -> dict:
     """A planner's weights for another BEV grid: the lifter's positional embedding [C, nx, ny]
     resampled bilinearly to ``bev_size`` (the only weight shaped by the grid), so an encoder study
     starts from trained weights rather than from scratch."""
-    key = f"{prefix}encoder.lift.pos"
+    key = "encoder.lift.pos"
     pos = state[key]
     if tuple(pos.shape[1:]) == tuple(bev_size):
         return state

@@ -51,13 +51,9 @@ class Admission:
         """Frames admitted and not yet answered, both lanes."""
         return self.in_system + self.bulk
 
-    @property
-    def dual_cost_s(self) -> float:
-        return self.dual_s + self.decode_s / self.decode_threads
-
     def backlog_s(self, frames: int = 0, bulk: bool = False, dual: bool = False) -> float:
         """Estimated seconds until ``frames`` more frames of a lane would be done."""
-        duals = (self.dual + frames * dual) * (self.dual_cost_s - self.cost_s)  # what dual adds
+        duals = (self.dual + frames * dual) * (self.dual_s - self.frame_s)  # what dual's graph adds
         if bulk:
             return (self.frames + frames) * self.cost_s + duals
         slice_s = min(self.bulk, self.bulk_slice) * self.frame_s  # one bulk batch may be running

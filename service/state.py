@@ -86,18 +86,9 @@ class AppState:
         for name, model in self.models.items():
             self.metrics.model_info.labels(name, model.version, model.sha256).set(1)
             self.metrics.queue_capacity.labels(name).set(s.queue_size)
-            t = time.perf_counter()
-            await loop.run_in_executor(self.inference, model.warmup, s.warmup_runs)
-            frame_s = (time.perf_counter() - t) / max(1, s.warmup_runs) if s.warmup_runs else 0.05
-            if s.warmup_runs:  # once at the largest batch: ONNX Runtime's arena keeps its peak from the
-                # start, instead of growing in steps the first time load makes a large batch (soak: +11%)
-                await loop.run_in_executor(self.inference, model.warmup, 1, s.max_batch)
-            dual_s = None
-            if model.dual is not None and s.warmup_runs:  # warmed the same way: its own cost to start from
-                t = time.perf_counter()
-                await loop.run_in_executor(self.inference, model.warmup, s.warmup_runs, 1, True)
-                dual_s = (time.perf_counter() - t) / s.warmup_runs
-                await loop.run_in_executor(self.inference, model.warmup, 1, s.max_batch, True)
+            frame_s = await self._warm(loop, model)
+            frame_s = 0.05 if frame_s is None else frame_s
+            dual_s = None if model.dual is None else await self._warm(loop, model, dual=True)
             self.admission[name] = Admission(s.queue_size, frame_s, decode_threads=s.decode_threads,
                                              bulk_slice=max(1, s.max_batch // 2), dual_s=dual_s)  # fmt: skip
             batcher = MicroBatcher(model.run_feed, self.inference, s.max_batch, s.max_batch_delay_ms / 1e3,
@@ -132,6 +123,20 @@ class AppState:
         self.ask = AskEngine(rt, s.ask_threads, s.ask_queue, s.frame_cache, s.ask_max_wait_ms / 1e3)
         slots = self.ask.slots
         self.metrics.ask = AskMetrics(self.metrics.registry, rt.name, lambda: (slots.running, slots.waiting))
+
+    async def _warm(self, loop, model, dual: bool = False) -> float | None:
+        """Warm one graph (planner.onnx, or dual.onnx with ``dual``): seconds per frame of its timed
+        runs, the admission's cost to start from (None with no warm-up runs)."""
+        runs = self.settings.warmup_runs
+        if not runs:
+            return None
+        t = time.perf_counter()
+        await loop.run_in_executor(self.inference, model.warmup, runs, 1, dual)
+        seconds = (time.perf_counter() - t) / runs
+        # once at the largest batch: ONNX Runtime's arena keeps its peak from the start, instead of
+        # growing in steps the first time load makes a large batch (soak: +11%)
+        await loop.run_in_executor(self.inference, model.warmup, 1, self.settings.max_batch, dual)
+        return seconds
 
     def begin_drain(self) -> None:
         self.draining, self.ready = True, False
