@@ -178,7 +178,8 @@ class Intake:
             return await self._answer(scope, send, refusal)
         self.state.active += 1
         self.held[template] = held + size
-        scope["state"]["admitted"] = True  # in before any drain: answered even if one starts now
+        # in, ready, before any drain: answered even if one starts while its body arrives
+        scope["state"]["admitted"] = self.state.ready
         try:  # counted until answered: the drain waits for it, and its body is held till then
             await self._take(scope, receive, send, headers)
         finally:

@@ -16,10 +16,12 @@ async def get_state(request: Request) -> AppState:
 
 
 async def require_ready(request: Request, state: Annotated[AppState, Depends(get_state)]) -> AppState:
-    """Ready, and not draining: except for work the intake let in before the drain began (its
-    body may arrive after the signal), which the drain waits for and answers."""
-    if state.draining and not getattr(request.state, "admitted", False):
-        raise ApiError(503, "draining", "the service is shutting down", headers={"Retry-After": "1"})
+    """Ready, and not draining: except for work the intake let in, ready, before the drain began
+    (its body may arrive after the signal), which the drain waits for and answers."""
+    if state.draining:
+        if not getattr(request.state, "admitted", False):
+            raise ApiError(503, "draining", "the service is shutting down", headers={"Retry-After": "1"})
+        return state  # the drain cleared ``ready``, not the models: this one is answered
     if not state.ready:
         raise ApiError(503, "not_ready", "models are still loading", headers={"Retry-After": "2"})
     return state

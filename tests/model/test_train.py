@@ -65,7 +65,8 @@ def test_ad_mlp_trains_by_the_same_command(data, tmp_path):
             "--workers", "0", "--steps", "150", "--lr", "2e-3"]  # fmt: skip
     assert main(args) == 0
     rows = [json.loads(line) for line in (tmp_path / "metrics.jsonl").read_text().splitlines()]
-    assert set(rows[0]) == {"step", "elapsed_s", "loss", "lr", "plan_l1"}  # no perception losses: it has no eyes
+    # no perception losses: it has no eyes
+    assert set(rows[0]) == {"step", "elapsed_s", "loss", "lr", "plan_l1"}
     assert rows[-1]["plan_l1"] < 0.5 * rows[0]["plan_l1"]
     model, _ = load_model(tmp_path / "checkpoint.pt")
     assert isinstance(model, ADMLP) and not model.training

@@ -6,6 +6,7 @@ import concurrent.futures
 import json
 import os
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -14,7 +15,7 @@ import httpx
 
 from tests.service.conftest import free_port, wait_for
 from tests.service.test_intake import _stalled_upload
-from tests.service.test_overload import binary_infer, gauge
+from tests.service.test_overload import binary_body, binary_infer, gauge
 
 GRACE_S = 5.0
 
@@ -32,10 +33,11 @@ def test_sigterm_drains_in_flight_work_and_exits_within_the_grace(model_repo):
         assert wait_for(url)
         deadline = time.monotonic() + 60
         stalled = _stalled_upload(url, "/plan", 50_000)  # never finishes its body
+        late, rest = _half_upload(url)  # admitted now, the rest of its body sent after the signal
         with concurrent.futures.ThreadPoolExecutor(1) as pool:
-            # 16 one-frame batches, in flight a while (the depth counts the stalled upload too)
+            # 16 one-frame batches, in flight a while (the depth counts both partial uploads too)
             hog = pool.submit(binary_infer, url, 16)
-            while gauge(url, 'dima_queue_depth{model="tiny"}') < 17 and time.monotonic() < deadline:
+            while gauge(url, 'dima_queue_depth{model="tiny"}') < 18 and time.monotonic() < deadline:
                 time.sleep(0.002)
             proc.send_signal(signal.SIGTERM)
             t0 = time.monotonic()
@@ -46,6 +48,9 @@ def test_sigterm_drains_in_flight_work_and_exits_within_the_grace(model_repo):
             assert r.status_code == 503 and r.json()["reason"] == "draining"
             answer = hog.result(timeout=30)
             assert answer.status_code == 200, answer.text  # admitted before the signal: answered
+            late.sendall(rest)
+            reply = _reply(late)
+            assert reply.startswith(b"HTTP/1.1 200"), reply[:300]  # its body came after: answered too
         proc.wait(timeout=GRACE_S + 10)  # the stalled upload does not hold the exit past the grace
         assert time.monotonic() - t0 < GRACE_S + 10
         stalled.close()
@@ -54,3 +59,26 @@ def test_sigterm_drains_in_flight_work_and_exits_within_the_grace(model_repo):
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+
+
+def _half_upload(url: str) -> tuple[socket.socket, bytes]:
+    """A one-frame binary V2 request with half its body sent, and the rest of it."""
+    body, head = binary_body(1)
+    host, port = url.removeprefix("http://").split(":")
+    sock = socket.create_connection((host, int(port)))
+    request = (f"POST /v2/models/tiny/infer HTTP/1.1\r\nHost: x\r\nContent-Length: {len(body)}\r\n"
+               f"Inference-Header-Content-Length: {head}\r\n\r\n")  # fmt: skip
+    sock.sendall(request.encode() + body[: len(body) // 2])
+    return sock, body[len(body) // 2 :]
+
+
+def _reply(sock: socket.socket, timeout: float = 30.0) -> bytes:
+    """The response's status line and headers (at least), as they come."""
+    sock.settimeout(timeout)
+    reply = b""
+    while b"\r\n\r\n" not in reply:
+        chunk = sock.recv(65536)
+        if not chunk:
+            break
+        reply += chunk
+    return reply

@@ -31,8 +31,8 @@ def small_pngs(frame: dict[str, bytes]) -> dict[str, bytes]:
     return out
 
 
-def binary_infer(url: str, batch: int) -> httpx.Response:
-    """A KServe V2 request in the binary extension: it holds an inference thread for a while."""
+def binary_body(batch: int) -> tuple[bytes, int]:
+    """A KServe V2 request body in the binary extension, and its JSON header's length."""
     tensors = _inputs(batch)
     arrays = [np.asarray(t["data"], {"UINT8": np.uint8, "FP32": np.float32, "INT64": np.int64}[t["datatype"]])
               for t in tensors]  # fmt: skip
@@ -40,10 +40,14 @@ def binary_infer(url: str, batch: int) -> httpx.Response:
         t["parameters"] = {"binary_data_size": a.nbytes}
         del t["data"]
     head = json.dumps({"inputs": tensors, "outputs": [{"name": "trajectory"}]}).encode()
-    body = head + b"".join(a.tobytes() for a in arrays)
-    r = httpx.post(f"{url}/v2/models/tiny/infer", content=body, timeout=60,
-                   headers={"Inference-Header-Content-Length": str(len(head))})  # fmt: skip
-    return r
+    return head + b"".join(a.tobytes() for a in arrays), len(head)
+
+
+def binary_infer(url: str, batch: int) -> httpx.Response:
+    """A KServe V2 request in the binary extension: it holds an inference thread for a while."""
+    body, head = binary_body(batch)
+    return httpx.post(f"{url}/v2/models/tiny/infer", content=body, timeout=60,
+                      headers={"Inference-Header-Content-Length": str(head)})  # fmt: skip
 
 
 def gauge(url: str, series: str) -> float:
