@@ -26,7 +26,7 @@ from functools import partial
 import httpx
 from tqdm import tqdm
 
-from loadtest import ask, capacity, cli, fuzz, overload, report, soak
+from loadtest import ask, capacity, cli, fleet, fuzz, overload, report, soak
 from loadtest.closedloop import run_locust
 from loadtest.frames import Bodies, camera_frames, load_keyframes, model_frames
 from loadtest.observe import CpuMeter, breakdown, machine, scrape, wait_idle
@@ -287,6 +287,8 @@ def main(argv: list[str] | None = None) -> int:
             return ask.main(args)
         if args.cmd == "capacity":
             return capacity.main(args)
+        if args.cmd == "fleet":
+            return fleet.main(args)
         return compare(args, argv)
     except Refused as err:
         print(f"python -m loadtest: error: {err}", file=sys.stderr)

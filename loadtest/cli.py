@@ -8,7 +8,7 @@ import re
 from pathlib import Path
 from urllib.parse import urlsplit
 
-from loadtest import ask, capacity, fuzz, overload, soak
+from loadtest import ask, capacity, fleet, fuzz, overload, soak
 
 SMOKE = {"users": [1, 2], "duration": 2.0, "open_duration": 2.0, "warmup": 2}
 DEFAULTS = {"users": [1, 2, 4, 8], "duration": 30.0, "warmup": 5}
@@ -130,6 +130,7 @@ def parser() -> argparse.ArgumentParser:
     soak.add_parser(sub)
     ask.add_parser(sub)
     capacity.add_parser(sub)
+    fleet.add_parser(sub)
     return p
 
 

@@ -84,7 +84,7 @@ def wait_idle(url: str, timeout_s: float = 15.0) -> bool:
     return False
 
 
-def _proc_stat() -> tuple[float, float]:
+def proc_stat() -> tuple[float, float]:
     """(busy, total) jiffies of all CPUs from /proc/stat; (0, 0) where there is none."""
     try:
         with open("/proc/stat") as f:
@@ -95,7 +95,7 @@ def _proc_stat() -> tuple[float, float]:
     return sum(v) - idle, sum(v)
 
 
-def _process_cpu(pid: int | None) -> float | None:
+def process_cpu(pid: int | None) -> float | None:
     if pid is None:
         return None
     try:
@@ -123,14 +123,14 @@ class CpuMeter:
         self.server_pid = server_pid
 
     def __enter__(self):
-        self.t, self.client, self.server = time.monotonic(), _rusage(self.who), _process_cpu(self.server_pid)
-        self.stat = _proc_stat()
+        self.t, self.client, self.server = time.monotonic(), _rusage(self.who), process_cpu(self.server_pid)
+        self.stat = proc_stat()
         return self
 
     def __exit__(self, *exc):
         wall = max(time.monotonic() - self.t, 1e-9)
-        server = _process_cpu(self.server_pid)
-        busy, total = (a - b for a, b in zip(_proc_stat(), self.stat, strict=True))
+        server = process_cpu(self.server_pid)
+        busy, total = (a - b for a, b in zip(proc_stat(), self.stat, strict=True))
         self.result = {
             "client_cpu_pct": 100 * (_rusage(self.who) - self.client) / wall,
             "server_cpu_pct": None

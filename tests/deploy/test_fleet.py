@@ -20,7 +20,6 @@ import json
 import math
 import os
 import re
-import shutil
 import signal
 import subprocess
 import sys
@@ -34,6 +33,7 @@ import httpx
 import pytest
 import yaml
 
+from loadtest import haproxy
 from loadtest.frames import Bodies, camera_frames, load_keyframes
 from service.metrics import LATENCY_BUCKETS
 from tests.service.conftest import free_port, wait_for
@@ -50,14 +50,12 @@ FIRST_PHASE = range(0, 4)  # keyframes sent before the kill phase (the streams' 
 KILL_PHASE = range(4, 10)
 KILL_AT = 5  # the victim's first stream has this keyframe in flight at the SIGTERM
 GRACE_S = 3.0
-CHECK_MS = 50  # HAProxy's health check interval: a draining replica leaves within about that
-BUFSIZE = 262_144  # L7 retries replay only a request that fits one buffer (a 1600x900 rig needs ~1 MB)
 IN_FLIGHT = re.compile(r'^dima_requests_in_flight\{endpoint="/plan"\} (\S+)$', re.MULTILINE)
 
 
 def binary(name: str, package: str) -> str:
     """The tool's path; a missing one fails the test (``.ci/run`` installs it), never skips it."""
-    found = shutil.which(name) or shutil.which(name, path="/usr/sbin:/usr/local/sbin")  # sbin: haproxy
+    found = haproxy.find(name)
     if found is None:
         pytest.fail(f"{name} is not installed: apt-get install -y --no-install-recommends {package}")
     return found
@@ -102,49 +100,6 @@ class Replica(Proc):
         return float(m[1]) if m else 0.0
 
 
-def haproxy_config(port: int, stats_port: int, replicas: list[Replica]) -> str:
-    servers = "\n".join(f"    server {r.name} {r.target} id {i}" for i, r in enumerate(replicas, 1))
-    return f"""\
-global
-    nbthread 1
-    tune.bufsize {BUFSIZE}
-    tune.maxrewrite 1024
-
-defaults
-    mode http
-    timeout connect 1s
-    timeout client 30s
-    timeout server 30s
-    timeout check 1s
-    # A request that reaches a replica between its SIGTERM and the next health check gets 503
-    # draining before its body is read, so replaying it elsewhere is safe; the same holds for the
-    # other door refusals (queue_full, overloaded), which then move the stream (fresh plan there).
-    # HAProxy replays only a request it holds whole: the replica answers 503 before reading the body,
-    # so without buffering the body first the retry never happens (observed: wretr 0, a 503 out)
-    option http-buffer-request
-    retries 2
-    retry-on conn-failure empty-response 503
-    option redispatch 1
-
-frontend fleet
-    bind 127.0.0.1:{port}
-    default_backend dima
-
-backend dima
-    balance hdr(X-Stream-Id)
-    hash-type consistent
-    option httpchk GET /readyz
-    http-check expect status 200
-    default-server check inter {CHECK_MS}ms fall 1 rise 2
-{servers}
-
-frontend stats
-    bind 127.0.0.1:{stats_port}
-    stats enable
-    stats uri /stats
-"""
-
-
 @dataclass
 class Fleet:
     replicas: dict[str, Replica]
@@ -155,10 +110,7 @@ class Fleet:
 
     def stats(self) -> dict[str, dict]:
         """HAProxy's CSV stats of backend ``dima``: {server name or BACKEND: row}."""
-        lines = self.http.get(f"{self.stats_url}/stats;csv").text.splitlines()
-        head = lines[0].lstrip("# ").split(",")
-        rows = [dict(zip(head, line.split(","), strict=False)) for line in lines[1:] if line]
-        return {r["svname"]: r for r in rows if r["pxname"] == "dima"}
+        return haproxy.stats(self.http.get(f"{self.stats_url}/stats;csv").text)
 
     def query(self, expr: str) -> list[dict]:
         r = self.http.get(f"{self.prometheus}/api/v1/query", params={"query": expr})
@@ -198,7 +150,7 @@ def fleet(tmp_path):
             assert r.proc.poll() is None and wait_for(r.url, timeout_s=90), r.tail()
         port, stats_port, prom_port = free_port(), free_port(), free_port()
         cfg = tmp_path / "haproxy.cfg"
-        cfg.write_text(haproxy_config(port, stats_port, list(replicas.values())))
+        cfg.write_text(haproxy.config(port, stats_port, {r.name: r.target for r in replicas.values()}))
         procs.append(Proc("haproxy", [haproxy, "-db", "-f", str(cfg)], tmp_path / "haproxy.log"))
         config = {  # JSON is YAML
             "global": {"scrape_interval": "1s", "evaluation_interval": "1s"},
