@@ -6,7 +6,9 @@ more load than it can take, measured against a dima-serve started here for each 
    (503) should come in milliseconds, the admitted requests should meet their deadline (no 504),
    and good throughput should stay near the capacity;
 3. V2 flood: /plan at one client alone, then beside ``--flood`` clients sending batch-64 binary V2
-   requests (~23 MB each for Tiny), with the server's peak RSS;
+   requests (~23 MB each for Tiny), with the server's peak RSS; then the same flood sent to a
+   second dima-serve on the same machine instead (the control: what the flood costs /plan through
+   the shared cores alone, whatever the server under test does with it);
 4. drain: SIGTERM under load with one upload stalled mid-body: how soon /readyz answers 503, how
    the requests in flight end, and how long until the process exits.
 Camera JPEGs (1600x900) as a rig sends them. Writes DIR/overload.json.
@@ -156,6 +158,18 @@ def flood_process(url: str, clients: int, duration_s: float, out) -> None:
     out.put({"codes": summary(rows, duration_s)["codes"], "request_mb": len(req[1]) / 2**20})
 
 
+def plans_beside_flood(ctx, plan_url: str, flood_url: str, bodies: Bodies, clients: int, duration_s: float):
+    """/plan at one client on ``plan_url`` while the flood hits ``flood_url``: (plan rows, flood's)."""
+    codes = ctx.Queue()
+    flood = ctx.Process(target=flood_process, args=(flood_url, clients, duration_s + 2, codes))
+    flood.start()
+    time.sleep(2)  # the flood under way (and its request built) before the plans start
+    plans = asyncio.run(closed_loop(plan_url, plan_requests(bodies, "flood"), 1, duration_s))
+    v2 = codes.get(timeout=120)
+    flood.join(30)
+    return plans, v2
+
+
 def stalled_upload(url: str) -> socket.socket:
     host, port = url.removeprefix("http://").split(":")
     sock = socket.create_connection((host, int(port)))
@@ -234,21 +248,22 @@ def main(args) -> int:
             # the flood runs in its own process: sharing the plan client's event loop, its 23 MB
             # uploads would delay the plan client's own requests and read as a slow server
             ctx = multiprocessing.get_context("spawn")
-            codes = ctx.Queue()
-            flood = ctx.Process(target=flood_process, args=(url, args.flood, d + 2, codes))
             with Rss(proc.pid) as rss:
                 base_mb = rss.now_mb()
-                flood.start()
-                time.sleep(2)  # the flood under way (and its request built) before the plans start
-                plans = asyncio.run(closed_loop(url, plan_requests(bodies, "flood"), 1, d))
-                v2 = codes.get(timeout=120)
-                flood.join(30)
+                plans, v2 = plans_beside_flood(ctx, url, url, bodies, args.flood, d)
             result["v2_flood"] = {"plan": summary(plans, d), "v2": v2["codes"], "rss_before_mb": base_mb,
                                   "rss_peak_mb": rss.peak_mb, "request_mb": v2["request_mb"]}  # fmt: skip
-            result["v2_flood"]["plan_share_of_alone"] = result["v2_flood"]["plan"]["good_per_s"] / max(
-                1e-9, result["one"]["good_per_s"]
-            )
-            print(f"v2 flood: {json.dumps(result['v2_flood'])}", flush=True)
+            other, other_url = launch(args.model_dir, ["tiny"], args.threads)
+            try:
+                plans, v2 = plans_beside_flood(ctx, url, other_url, bodies, args.flood, d)
+            finally:
+                other.terminate()
+                other.wait(30)
+            result["v2_flood_elsewhere"] = {"plan": summary(plans, d), "v2": v2["codes"]}
+            for key in ("v2_flood", "v2_flood_elsewhere"):
+                share = result[key]["plan"]["good_per_s"] / max(1e-9, result["one"]["good_per_s"])
+                result[key]["plan_share_of_alone"] = share
+                print(f"{key.replace('_', ' ')}: {json.dumps(result[key])}", flush=True)
     finally:
         proc.terminate()
         proc.wait(30)
