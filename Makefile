@@ -33,8 +33,10 @@ $(SERVE_STAMP): pyproject.toml
 	$(PY) -m pip install --quiet -e ".[serve]"
 	touch $@
 
+# ORT_DISABLE_TELEMETRY as in the image: ONNX Runtime otherwise keeps a telemetry store under
+# ~/.cache/Microsoft, read at its import (so the service cannot switch it off itself)
 serve: $(SERVE_STAMP)
-	$(VENV)/bin/dima-serve --model_dir artifacts --models '["tiny","base"]' --port 8000
+	ORT_DISABLE_TELEMETRY=1 $(VENV)/bin/dima-serve --model_dir artifacts --models '["tiny","base"]' --port 8000
 
 data: $(STAMP)
 	$(PY) -m model.world generate --split train --out data/world

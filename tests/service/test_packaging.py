@@ -56,3 +56,7 @@ def test_dockerfile_matches_make_serve():
     assert f"artifacts/{mllm}/manifest.json" in docker and "checkpoint.pt" not in docker
     assert all((ROOT / "artifacts" / mllm / f).is_file() for f in graphs)
     assert 'CMD ["dima-serve"]' in docker
+    # both keep ONNX Runtime from writing its telemetry store under ~/.cache (tests/deploy/test_k8s.py)
+    serve_rule = make.split("\nserve:", 1)[1].split("\n\n", 1)[0]
+    assert "ORT_DISABLE_TELEMETRY=1 " in docker
+    assert "ORT_DISABLE_TELEMETRY=1 $(VENV)/bin/dima-serve" in serve_rule
