@@ -8,7 +8,9 @@ FlopCounterMode) beside this machine's measured float32 matmul peak at the same 
 ``--opt-levels`` also times batch 1 at each of ONNX Runtime's graph optimisation levels, applied
 offline to a fresh export as ``python -m export --opt-level`` does, and as served (the portable
 extended graph on disk, the CPU-specific "all" layout passes applied when the session opens):
-how the shipped levels are chosen. Run it alone: anything else on a two-core machine skews the figures.
+how the shipped levels are chosen. ``--image-size 144x240 192x320`` (without folders) times Tiny at
+each camera image size instead, for the encoder study's latency budget (Tiny's is 20 ms).
+Run it alone: anything else on a two-core machine skews the figures.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ import json
 import sys
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -88,6 +91,17 @@ def bench_levels(planner: Planner, runs: int, threads: int) -> dict[str, float]:
     return out
 
 
+def image_size(text: str) -> tuple[int, int]:
+    try:
+        h, w = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"image size must look like 144x240 (HxW), got {text!r}") from None
+    if not (32 <= h <= 1080 and 32 <= w <= 1920 and h % 16 == 0 and w % 16 == 0):
+        raise argparse.ArgumentTypeError(f"image size {h}x{w}: each side 32..1920 and a multiple of 16 "
+                                         "(the backbone's stride)")  # fmt: skip
+    return h, w
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m export.bench", description=__doc__.split("\n")[0])
     p.add_argument("--models", nargs="*", default=[], help="model folders (planner.onnx, checkpoint.pt)")
@@ -95,8 +109,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--runs", type=int, default=50)
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--opt-levels", action="store_true", help="also time each graph optimisation level")
+    p.add_argument("--image-size", nargs="+", type=image_size, default=[],
+                   help="HxW: time freshly initialised Tiny at each camera image size instead")  # fmt: skip
     p.add_argument("--json", help="write the rows here too")
     args = p.parse_args(argv)
+    if args.image_size and args.models:
+        p.error("--image-size times fresh Tiny planners; it does not take --models")
     models: list[tuple[Planner, Path]] = []
     tmp = tempfile.TemporaryDirectory()
     for folder in map(Path, args.models):
@@ -108,7 +126,8 @@ def main(argv: list[str] | None = None) -> int:
         models.append((load_model(ckpt)[0], onnx_path))
     if not models:
         torch.manual_seed(0)
-        for cfg in (TINY, BASE):
+        sizes = [replace(TINY, name=f"tiny@{h}x{w}", image_size=(h, w)) for h, w in args.image_size]
+        for cfg in sizes or (TINY, BASE):
             planner = Planner(cfg).eval()
             models.append((planner, export_onnx(planner, Path(tmp.name) / f"{cfg.name}.onnx")))
     peak = matmul_peak(args.threads)
