@@ -5,6 +5,7 @@ PY     := $(VENV)/bin/python
 EXTRAS ?= serve,train,loadtest,dev
 comma  := ,
 STAMP  := $(VENV)/.installed-$(subst $(comma),-,$(EXTRAS))
+NUSC_STAMP := $(VENV)/.installed-nuscenes
 
 .PHONY: install test lint serve data preview bench-world train-tiny train-base train-ad_mlp \
         ship-ad_mlp results latency bench-service loadtest fuzz clean train-mllm ship-mllm train-dima-tiny train-control-tiny bench-mllm smollm2 export-mllm bench-ask loadtest-ask  # ship-% is a pattern rule: make skips those for .PHONY names
@@ -15,9 +16,9 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install --quiet -e ".[$(EXTRAS)]"
 	touch $@
 
-install: $(STAMP)
+install: $(STAMP) $(NUSC_STAMP)
 
-test: $(STAMP)
+test: $(STAMP) $(NUSC_STAMP)
 	$(PY) -m ruff check .
 	$(PY) -m pytest -q
 
@@ -149,3 +150,22 @@ fuzz: $(STAMP)
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache
+
+# nuScenes (issue 18): nuscenes-devkit 1.2.0 declares numpy<2, which this venv (torch 2.13, numpy 2)
+# cannot take; its tables, map API and CAN bus API run on numpy 2 all the same (tests/model/nuscenes
+# prove it), so the devkit goes in --no-deps after the `nuscenes` extra, which lists what it needs.
+.PHONY: nuscenes nuscenes-roundtrip
+$(NUSC_STAMP): pyproject.toml $(STAMP)
+	$(PY) -m pip install --quiet -e ".[nuscenes]"
+	$(PY) -m pip install --quiet --no-deps "nuscenes-devkit==1.2.0"
+	touch $@
+
+nuscenes: $(NUSC_STAMP)
+
+# The round trip on 50 world scenes: world -> nuScenes' format -> devkit -> shards -> the bars.
+NUSC_TMP ?= /tmp/dima-nuscenes-roundtrip
+nuscenes-roundtrip: $(NUSC_STAMP)
+	$(PY) -m model.world generate --split val --out $(NUSC_TMP)/world --num 500
+	$(PY) -m model.world export-nuscenes --data $(NUSC_TMP)/world --split val --scenes 50 --out $(NUSC_TMP)/nuscenes
+	$(PY) -m model.nuscenes convert --dataroot $(NUSC_TMP)/nuscenes --version v1.0-trainval --split val --out $(NUSC_TMP)/back
+	$(PY) -m model.nuscenes roundtrip --world $(NUSC_TMP)/world --dataroot $(NUSC_TMP)/nuscenes --converted $(NUSC_TMP)/back

@@ -3,6 +3,7 @@
 python -m model.world generate --split train --out data/world [--seed 0] [--num N]
 python -m model.world preview --seed 3 --out sample.png
 python -m model.world bench
+python -m model.world export-nuscenes --data data/world --split val --scenes 10 --out data/nuscenes-world
 """
 
 from __future__ import annotations
@@ -198,6 +199,27 @@ def cmd_frames(args) -> int:
     return 0
 
 
+def cmd_export_nuscenes(args) -> int:
+    """Generated shards as a nuScenes dataset (tables, JPEGs, map expansion) that the devkit loads."""
+    from tqdm import tqdm
+
+    from model.world.nuscenes_export import ExportConfig, export
+
+    splits = tuple(dict.fromkeys(args.split))
+    cfg = ExportConfig(args.data, splits, args.scenes, args.out, args.version, args.location)
+    try:
+        with tqdm(total=args.scenes * len(splits), unit="scene", desc="export " + "+".join(splits)) as bar:
+            done = export(cfg, progress=bar.update)
+    except ImportError as err:  # the devkit names the official scenes: its split lists are the truth
+        print(f"export-nuscenes needs nuscenes-devkit ({err}): see README, nuScenes", file=sys.stderr)
+        return 2
+    except (FileNotFoundError, ValueError, RuntimeError) as err:
+        print(f"export-nuscenes: {err}", file=sys.stderr)
+        return 2
+    print(f"wrote {done['scenes']} scenes, {done['samples']} samples, {done['images']} images to {args.out}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m model.world", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="cmd", required=True)
@@ -233,6 +255,14 @@ def main(argv: list[str] | None = None) -> int:
     f.add_argument("--quality", type=int, default=90)
     f.add_argument("--out", required=True)
     f.set_defaults(fn=cmd_frames)
+    n = sub.add_parser("export-nuscenes", help="write generated scenes in nuScenes' on-disk format")
+    n.add_argument("--data", required=True, help="dataset folder written by generate")
+    n.add_argument("--split", choices=["train", "val"], nargs="+", default=["val"], help="one or both")
+    n.add_argument("--scenes", type=int, required=True, help="the first N complete scenes of each split")
+    n.add_argument("--out", required=True, help="the nuScenes dataroot to write")
+    n.add_argument("--version", choices=["v1.0-mini", "v1.0-trainval"], default="v1.0-trainval")
+    n.add_argument("--location", default="boston-seaport", help="map name (one of nuScenes' four)")
+    n.set_defaults(fn=cmd_export_nuscenes)
     args = parser.parse_args(argv)
     return args.fn(args)
 
