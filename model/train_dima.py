@@ -23,6 +23,7 @@ import torch.distributed as dist
 from torch.utils.data import DataLoader
 
 from model.checkpoint import config_from
+from model.config import PlannerConfig
 from model.criterion import Criterion
 from model.dima.checkpoint import build_dima, load_dima, save_dima
 from model.dima.config import DiMAConfig, DiMATasks
@@ -34,6 +35,7 @@ from model.mllm.checkpoint import load_mllm
 from model.planner import resize_bev_grid, upgrade_state_dict
 from model.train import StepLog, build_optimizer, epoch_sampler, start_run
 from model.train_mllm import to_device
+from model.world.reader import WorldReader
 
 TASKS = ("distill", "recon", "future", "edit", "dual")
 
@@ -55,6 +57,15 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
         metavar=("NX", "NY"),
         default=None,
         help="the encoder study: retrain the planner on another BEV grid (with --control)",
+    )
+    p.add_argument(
+        "--image-size",
+        type=int,
+        nargs=2,
+        metavar=("H", "W"),
+        default=None,
+        help="the encoder study: retrain the planner on cameras of another size (with --control; the "
+        "data must be rendered at it)",
     )
     p.add_argument("--mask-ratio", type=float, default=DiMAConfig.mask_ratio)
     p.add_argument("--max-text", type=int, default=96, help="prompt + answer tokens kept per sequence")
@@ -96,6 +107,7 @@ def setup(args, ckpt: Path):
             raise ValueError("--bev-size trains the control only: the MLLM reads the grid it was trained on")
         planner_cfg = replace(planner_cfg, bev_size=tuple(args.bev_size))
         weights = resize_bev_grid(weights, planner_cfg.bev_size)
+    planner_cfg = with_image_size(args, planner_cfg)
     model = build_dima(stage2_config(args, planner_cfg.name), mllm.cfg, planner_cfg, tokenizer)
     ours = {k: v for k, v in mllm.state_dict().items() if not k.startswith("planner.")}
     loaded = model.mllm.load_state_dict(ours, strict=False)  # the planner's weights come next
@@ -103,6 +115,21 @@ def setup(args, ckpt: Path):
         raise ValueError(f"{args.init_mllm} does not fit the MLLM: {loaded}")
     model.planner.load_state_dict(weights)
     return model, tokenizer, None
+
+
+def with_image_size(args, cfg: PlannerConfig) -> PlannerConfig:
+    """The planner's config at the cameras of ``--data``. No weight depends on the image size (the
+    backbone is convolutional, the lifting reads ``ego2img``), but the exported graph's input and
+    the service's resize do, so the config must say what the network was trained on."""
+    size = WorldReader(args.data, "train").image_size
+    wanted = tuple(args.image_size) if args.image_size else cfg.image_size
+    if wanted != size:
+        raise ValueError(f"{args.data} is rendered at {size[0]}x{size[1]}, the planner would see "
+                         f"{wanted[0]}x{wanted[1]}: render the data at that size, or pass --image-size "
+                         "to retrain the control on the data's")  # fmt: skip
+    if args.image_size and not args.control:
+        raise ValueError("--image-size trains the control only: the MLLM was trained on the planner's tokens")
+    return replace(cfg, image_size=size)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -71,6 +71,25 @@ def test_the_encoder_study_retrains_the_control_on_a_finer_grid(tmp_path, mllm_w
     assert main(args) == 2
 
 
+def test_the_encoder_study_retrains_the_control_on_larger_cameras(
+    tmp_path, make_world, encoder_ckpt, mllm_run
+):
+    larger = make_world("train", 16, size="48x64")
+    args = ["--init-from", str(encoder_ckpt), "--init-mllm", str(mllm_run), "--data", str(larger),
+            "--batch-size", "2", "--workers", "0", "--steps", "2"]  # fmt: skip
+    # the data's cameras are not the planner's: refused unless asked for, and only for the control
+    assert main([*args, "--control", "--out", str(tmp_path / "unasked")]) == 2
+    assert main([*args, "--image-size", "48", "64", "--out", str(tmp_path / "mllm")]) == 2
+    assert main([*args, "--control", "--image-size", "32", "48", "--out", str(tmp_path / "wrong")]) == 2
+    out = run(tmp_path, larger, encoder_ckpt, mllm_run, "larger", "--control", "--image-size", "48", "64")
+    model, _, _ = load_dima(out / "checkpoint.pt")
+    assert model.planner.cfg.image_size == (48, 64)  # what the export and the service will resize to
+    planner, _ = load_model(encoder_ckpt)
+    assert {k: v.shape for k, v in model.planner.state_dict().items()} == {
+        k: v.shape for k, v in planner.state_dict().items()
+    }  # no weight depends on the image size
+
+
 def test_resume_reproduces_the_next_step(tmp_path, mllm_world, encoder_ckpt, mllm_run):
     straight = run(tmp_path, mllm_world, encoder_ckpt, mllm_run, "straight")
     stopped = run(tmp_path, mllm_world, encoder_ckpt, mllm_run, "stopped", "--stop-at", "1")
