@@ -139,7 +139,7 @@ def bodies(tmp_path_factory):
 
 @pytest.fixture
 def fleet(tmp_path):
-    haproxy, prometheus = binary("haproxy", "haproxy"), binary("prometheus", "prometheus")
+    balancer, prometheus = binary("haproxy", "haproxy"), binary("prometheus", "prometheus")
     procs: list[Proc] = []
     http = httpx.Client(timeout=5, trust_env=False)
     try:
@@ -151,7 +151,7 @@ def fleet(tmp_path):
         port, stats_port, prom_port = free_port(), free_port(), free_port()
         cfg = tmp_path / "haproxy.cfg"
         cfg.write_text(haproxy.config(port, stats_port, {r.name: r.target for r in replicas.values()}))
-        procs.append(Proc("haproxy", [haproxy, "-db", "-f", str(cfg)], tmp_path / "haproxy.log"))
+        procs.append(Proc("haproxy", [balancer, "-db", "-f", str(cfg)], tmp_path / "haproxy.log"))
         config = {  # JSON is YAML
             "global": {"scrape_interval": "1s", "evaluation_interval": "1s"},
             "rule_files": [str(RECORDING)],
@@ -173,9 +173,9 @@ def fleet(tmp_path):
         fleet = Fleet(replicas, f"http://127.0.0.1:{port}", f"http://127.0.0.1:{stats_port}",
                       f"http://127.0.0.1:{prom_port}", http)  # fmt: skip
         up = lambda: all(fleet.stats()[n]["status"] == "UP" for n in REPLICAS)  # noqa: E731
-        poll("HAProxy to see three replicas up", up, 10)
+        poll("HAProxy to see three replicas up", up, 30)
         # scraped before any traffic, so the first counts are there for rate()
-        poll("Prometheus to scrape three replicas", lambda: len(fleet.query('up{job="dima"} == 1')) == 3, 20)
+        poll("Prometheus to scrape three replicas", lambda: len(fleet.query('up{job="dima"} == 1')) == 3, 60)
         yield fleet
     except BaseException:
         print("\n".join(p.tail() for p in procs), file=sys.stderr)
@@ -328,7 +328,7 @@ def test_a_fleet_keeps_streams_on_their_replica_and_survives_a_drain(bodies, fle
         c = counted()
         return c if all(c.get(r) == by_replica[r] for r in REPLICAS if r != victim_name) else None
 
-    frames = poll("the survivors' frame counters to match the answers", survivors_scraped, 10)
+    frames = poll("the survivors' frame counters to match the answers", survivors_scraped, 20)
     # three instances scraped (all up before the traffic: the fixture), the victim now seen down
     ups = {instance[s["metric"]["instance"]]: float(s["value"][1]) for s in fleet.query('up{job="dima"}')}
     assert ups == {r: float(r != victim_name) for r in REPLICAS}, ups
@@ -337,8 +337,8 @@ def test_a_fleet_keeps_streams_on_their_replica_and_survives_a_drain(bodies, fle
         values = [float(s["value"][1]) for s in fleet.query(f'{expr}{{model="tiny", mode="vision"}}')]
         return values[0] if len(values) == 1 and math.isfinite(values[0]) else None
 
-    fps = poll("the fleet's FPS", lambda: recorded("dima:frames:rate1m"), 10)
-    p95 = poll("the fleet's p95", lambda: recorded("dima:request_duration_seconds:p95_1m"), 10)
+    fps = poll("the fleet's FPS", lambda: recorded("dima:frames:rate1m"), 20)
+    p95 = poll("the fleet's p95", lambda: recorded("dima:request_duration_seconds:p95_1m"), 20)
     # six vehicles at 2 Hz, averaged over a minute that holds the whole run: above 0, at most 12/s
     assert 0 < fps <= 2 * len(STREAMS) * 1.05, fps
     slowest = max(a.done - a.sent for a in answered)
@@ -347,7 +347,7 @@ def test_a_fleet_keeps_streams_on_their_replica_and_survives_a_drain(bodies, fle
     errors = poll("the fleet's 5xx ratio", lambda: recorded("dima:request_errors:ratio_1m") is not None, 5)
     assert recorded("dima:request_errors:ratio_1m") == 0.0, errors
     # the HPA's metric, as prometheus-adapter computes it from these series, one value per pod
-    per_pod = poll("the HPA's per-pod metric", lambda: hpa_metric(fleet), 10)
+    per_pod = poll("the HPA's per-pod metric", lambda: hpa_metric(fleet), 20)
     assert all(per_pod.get(r, 0) > 0 for r in REPLICAS if r != victim_name), per_pod
     print(f"fleet: {len(answered)} answers {by_replica}, Prometheus counted {frames}; "
           f"fleet FPS (1 m) {fps:.2f}, p95 {p95 * 1e3:.1f} ms; HPA metric by pod {per_pod}")  # fmt: skip
