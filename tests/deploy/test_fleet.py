@@ -174,6 +174,8 @@ def fleet(tmp_path):
                       f"http://127.0.0.1:{prom_port}", http)  # fmt: skip
         up = lambda: all(fleet.stats()[n]["status"] == "UP" for n in REPLICAS)  # noqa: E731
         poll("HAProxy to see three replicas up", up, 30)
+        # its API answers 503 until the TSDB is open: /-/ready says when
+        poll("Prometheus to start", lambda: http.get(f"{fleet.prometheus}/-/ready").status_code == 200, 60)
         # scraped before any traffic, so the first counts are there for rate()
         poll("Prometheus to scrape three replicas", lambda: len(fleet.query('up{job="dima"} == 1')) == 3, 60)
         yield fleet
