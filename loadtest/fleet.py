@@ -32,7 +32,7 @@ from tqdm import tqdm
 
 from loadtest import haproxy
 from loadtest.frames import Bodies, camera_frames, load_keyframes
-from loadtest.observe import machine, proc_stat, process_cpu, wait_idle
+from loadtest.observe import machine, proc_stat, process_cpu, rusage, wait_idle
 from loadtest.server import launch, unused_port
 from loadtest.stats import summarize
 
@@ -108,7 +108,7 @@ def drive(url: str, bodies: Bodies, model: str, stream: str, until: float, rows:
 def closed_loop(url: str, target: str, args, bodies: Bodies, pids: dict[str, int]) -> Run:
     rows: list[list] = []
     cpu0 = {name: process_cpu(pid) for name, pid in pids.items()}
-    self0, stat0 = _self_cpu(), proc_stat()
+    self0, stat0 = rusage(resource.RUSAGE_SELF), proc_stat()
     start = time.monotonic()
     until = start + args.duration
     vehicle = lambda i: (url, bodies, args.model, f"{target[:3]}-v{i}", until, rows)  # noqa: E731
@@ -123,7 +123,7 @@ def closed_loop(url: str, target: str, args, bodies: Bodies, pids: dict[str, int
             bar.set_postfix(frames=sum(r[2] == 200 for r in rows))
             time.sleep(0.25)
     wall = time.monotonic() - start
-    cpu = {"load generator": 100 * (_self_cpu() - self0) / wall}
+    cpu = {"load generator": 100 * (rusage(resource.RUSAGE_SELF) - self0) / wall}
     for name, pid in pids.items():
         now = process_cpu(pid)
         cpu[name] = None if now is None or cpu0[name] is None else 100 * (now - cpu0[name]) / wall
@@ -133,11 +133,6 @@ def closed_loop(url: str, target: str, args, bodies: Bodies, pids: dict[str, int
     lat = s["latency_ms"] or {}
     return Run(target, s["fps"], lat.get("p50"), lat.get("p99"), s["requests"], s["errors"], cpu,
                100 * busy / total if total else None)  # fmt: skip
-
-
-def _self_cpu() -> float:
-    r = resource.getrusage(resource.RUSAGE_SELF)
-    return r.ru_utime + r.ru_stime
 
 
 def table(runs: list[Run]) -> str:

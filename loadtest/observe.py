@@ -109,7 +109,7 @@ def process_cpu(pid: int | None) -> float | None:
     return t.user + t.system
 
 
-def _rusage(who: int) -> float:
+def rusage(who: int) -> float:
     r = resource.getrusage(who)
     return r.ru_utime + r.ru_stime
 
@@ -123,7 +123,7 @@ class CpuMeter:
         self.server_pid = server_pid
 
     def __enter__(self):
-        self.t, self.client, self.server = time.monotonic(), _rusage(self.who), process_cpu(self.server_pid)
+        self.t, self.client, self.server = time.monotonic(), rusage(self.who), process_cpu(self.server_pid)
         self.stat = proc_stat()
         return self
 
@@ -132,7 +132,7 @@ class CpuMeter:
         server = process_cpu(self.server_pid)
         busy, total = (a - b for a, b in zip(proc_stat(), self.stat, strict=True))
         self.result = {
-            "client_cpu_pct": 100 * (_rusage(self.who) - self.client) / wall,
+            "client_cpu_pct": 100 * (rusage(self.who) - self.client) / wall,
             "server_cpu_pct": None
             if server is None or self.server is None
             else 100 * (server - self.server) / wall,
