@@ -1,21 +1,41 @@
 """``python -m loadtest capacity --url URL [--model tiny] [--slo-ms 100] [--step-s 5] [--vehicles 100]
-[--hz 2] [--headroom 0.7]``: one replica's capacity, and the fleet it takes to serve N vehicles.
+[--hz 2] [--headroom 0.7] [--pin-client CPUS]``: one replica's capacity, and the fleet it takes to
+serve N vehicles.
 
 Against a running dima-serve, a search over open-loop rates (real camera JPEGs, latency from each
 request's due time, as ``compare``'s open loop): start near what the server does one request at a
 time, double while a step passes, then bisect between the highest pass and the lowest failure.
 A step passes when every request is answered 200 and p99 stays under ``--slo-ms``; its row (rate,
-achieved rate, p50, p99, errors) is printed as it ends. The capacity is the highest rate that
-passed; the fleet for ``--vehicles`` each sending ``--hz`` frames a second is
+achieved rate, p50, p99, CPU per request, errors) is printed as it ends. The capacity is the highest
+rate that passed; the fleet for ``--vehicles`` each sending ``--hz`` frames a second is
 ``ceil(vehicles * hz / (capacity * headroom))`` replicas, so each runs at ``--headroom`` of what
 it was measured to take (room for uneven stream hashing, bursts and a replica draining).
 Exit 0 with a fleet size, 1 if no rate down to ``--min-rate`` met the SLO, 2 on bad input (an
-unreachable or unready server, a model it does not serve).
+unreachable or unready server, a model it does not serve, CPUs to pin to that are not there).
+
+CPU per request, in each row and for the step at the capacity: the server's from its own
+``process_cpu_seconds_total`` on ``/metrics`` (scraped before and after the step; ``-`` for a server
+that does not export it), the load generator's from ``getrusage`` of this process, each over the
+requests answered in the step. Server CPU ms/req x achieved rate near 1000 per core it may use
+means the server is CPU-bound at that rate; a client near it means the client is the bottleneck.
+
+Throughput at saturation on a multi-core host: give the server and the load generator their own
+cores, so the capacity is the server's and not what the client left it. E.g. on two cores::
+
+    taskset -c 0 .venv/bin/python -m service --ort_threads 1 ...     # the server on CPU 0
+    .venv/bin/python -m loadtest capacity --url http://127.0.0.1:8000 --pin-client 1
+
+``--pin-client CPUS`` (``1``, ``1,3``, ``2-3``) pins this process to those CPUs before any load; on
+a two-core host the server then has exactly one core. Without pinning the two share the machine,
+and the capacity is a lower bound.
 """
 
 from __future__ import annotations
 
+import argparse
 import math
+import os
+import resource
 import statistics
 import sys
 import time
@@ -26,18 +46,39 @@ import httpx
 from tqdm import tqdm
 
 from loadtest.frames import Bodies, camera_frames, load_keyframes
-from loadtest.observe import wait_idle
+from loadtest.observe import Samples, _total, rusage, scrape, wait_idle
 from loadtest.openloop import run_open_loop
 from loadtest.server import served_settings
 from loadtest.stats import summarize
 
 GROWTH = 2.0  # per passing step until the first failure
 CLOSE_ENOUGH = 1.1  # bisect until the lowest failure is within 10 % of the highest pass
+SERVER_CPU = "process_cpu_seconds_total"  # prometheus_client's ProcessCollector, in dima-serve too
 SHOWN = ("ort_threads", "decode_threads", "max_batch", "max_batch_delay_ms", "queue_size", "deadline_ms")
 
 
 class Refused(Exception):
     """Input the search cannot run with; the message is for the user."""
+
+
+def cpu_list(text: str) -> set[int]:
+    """``1``, ``1,3``, ``2-3`` (taskset -c's syntax) -> the CPU numbers; whether they exist is pin's."""
+    cpus: set[int] = set()
+    try:
+        for part in text.split(","):
+            lo, dash, hi = part.strip().partition("-")
+            first = int(lo)
+            last = int(hi) if dash else first
+            if first < 0 or last < first:
+                raise ValueError
+            cpus.update(range(first, last + 1))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected CPUs as 1, 1,3 or 2-3, got {text!r}") from None
+    return cpus
+
+
+def cpus_text(cpus: set[int]) -> str:
+    return ",".join(map(str, sorted(cpus)))
 
 
 def add_parser(sub) -> None:
@@ -63,6 +104,9 @@ def add_parser(sub) -> None:
     s.add_argument("--max-in-flight", type=positive(int), default=64, help="connections at most")
     s.add_argument("--frame-size", type=frame_size, default=(900, 1600), help="camera frames HxW")
     s.add_argument("--frames-root", type=Path, help="frame cache folder (default: the user's cache)")
+    s.add_argument("--pin-client", type=cpu_list, metavar="CPUS",
+                   help="pin the load generator to these CPUs (1, 1,3, 2-3), e.g. the ones the server "
+                        "was not started on with taskset")  # fmt: skip
 
 
 @dataclass
@@ -74,6 +118,8 @@ class Step:
     p99_ms: float | None
     errors: dict[str, int]
     passed: bool
+    server_cpu_ms: float | None = None  # CPU per request answered; None: the server does not say
+    client_cpu_ms: float | None = None
 
 
 def check(args) -> None:
@@ -99,6 +145,31 @@ def check(args) -> None:
     served = r.json().get("models", [])
     if args.model not in served:
         raise Refused(f"unknown model {args.model!r}; {args.url} serves {', '.join(served) or 'none'}")
+
+
+def pin(cpus: set[int] | None) -> str:
+    """Pin this process to ``cpus`` (all its threads: the event loop and httpx's); -> for the header."""
+    if not hasattr(os, "sched_setaffinity"):
+        if cpus is not None:
+            raise Refused("--pin-client needs os.sched_setaffinity, which this platform lacks (Linux has it)")
+        return "client not pinned"
+    allowed = os.sched_getaffinity(0)
+    if cpus is None:
+        return f"client not pinned (CPUs {cpus_text(allowed)})"
+    # the kernel would silently drop CPUs that do not exist so long as one does: refuse instead
+    if cpus - allowed:
+        raise Refused(f"--pin-client {cpus_text(cpus)}: CPU {cpus_text(cpus - allowed)} does not exist or "
+                      f"is not allowed to this process (allowed: {cpus_text(allowed)})")  # fmt: skip
+    try:
+        os.sched_setaffinity(0, cpus)
+    except OSError as err:
+        raise Refused(f"--pin-client {cpus_text(cpus)}: {err}") from None
+    return f"client pinned to CPU {cpus_text(cpus)} of {cpus_text(allowed)}"
+
+
+def server_cpu(samples: Samples) -> float | None:
+    """The server's CPU seconds so far, None if it does not export them (an older server)."""
+    return _total(samples, SERVER_CPU) if any(n == SERVER_CPU for n, _ in samples) else None
 
 
 def warm_up(url: str, model: str, bodies: Bodies, n: int) -> float:
@@ -129,22 +200,33 @@ def step(args, bodies: Bodies, rate: float, n_step: int) -> Step:
     if not wait_idle(args.url):  # the last step's backlog would land in this one
         print(f"warning: {args.url} still has /plan requests in flight", file=sys.stderr)
     total = max(1, round(rate * args.step_s))
+    server0, client0 = server_cpu(scrape(args.url)), rusage(resource.RUSAGE_SELF)
     with tqdm(total=total, desc=f"{rate:.2f} req/s", unit="req", leave=False, file=sys.stderr) as bar:
         run = run_open_loop(args.url, make, rate, args.step_s, max_requests=total,
                             max_in_flight=args.max_in_flight, drain_s=max(2.0, 3 * args.slo_ms / 1e3),
                             progress=bar.update)  # fmt: skip
+    client_s, server1 = rusage(resource.RUSAGE_SELF) - client0, server_cpu(scrape(args.url))
+    answered = sum(r[2] > 0 for r in run.rows)
+    # a counter that went down is a restarted server: that step's CPU is unknown
+    server_s = None if server0 is None or server1 is None or server1 < server0 else server1 - server0
+
+    def per_ms(cpu_s: float | None) -> float | None:
+        return cpu_s / answered * 1e3 if cpu_s is not None and answered else None
+
     s = summarize(run.rows, max(len(run.rows) / rate, run.end - run.start), offered_rps=rate)
     lat = s["latency_ms"] or {}
     p99 = lat.get("p99")
     passed = not s["errors"] and p99 is not None and p99 < args.slo_ms
-    return Step(rate, s["requests"], s["achieved_rps"], lat.get("p50"), p99, s["errors"], passed)
+    return Step(rate, s["requests"], s["achieved_rps"], lat.get("p50"), p99, s["errors"], passed,
+                per_ms(server_s), per_ms(client_s))  # fmt: skip
 
 
-def fmt(v: float | None) -> str:
-    return "-" if v is None else f"{v:.1f}"
+def fmt(v: float | None, digits: int = 1) -> str:
+    return "-" if v is None else f"{v:.{digits}f}"
 
 
-COLUMNS = ("rate req/s", 10), ("requests", 8), ("achieved", 8), ("p50 ms", 7), ("p99 ms", 7)
+COLUMNS = (("rate req/s", 10), ("requests", 8), ("achieved", 8), ("p50 ms", 7), ("p99 ms", 7),
+           ("server CPU ms/req", 17), ("client CPU ms/req", 17))  # fmt: skip
 HEADER = "| " + " | ".join(f"{name:>{width}}" for name, width in COLUMNS) + " | errors | verdict |"
 
 
@@ -153,6 +235,7 @@ def row(s: Step, slo_ms: float) -> str:
     verdict = "pass" if s.passed else ("errors" if s.errors else f"p99 >= {slo_ms:g}")
     cells = (
         f"{s.rate:>10.2f} | {s.requests:>8} | {s.achieved:>8.2f} | {fmt(s.p50_ms):>7} | {fmt(s.p99_ms):>7}"
+        f" | {fmt(s.server_cpu_ms, 2):>17} | {fmt(s.client_cpu_ms, 2):>17}"
     )
     return f"| {cells} | {errors} | {verdict} |"
 
@@ -201,6 +284,7 @@ def fleet_size(vehicles: int, hz: float, capacity: float, headroom: float) -> in
 def main(args) -> int:
     try:
         check(args)
+        pinned = pin(args.pin_client)  # before the warm-up: every request comes from the pinned CPUs
         bodies = Bodies(load_keyframes(camera_frames("val", 0, args.frame_size, root=args.frames_root)))
         one = warm_up(args.url, args.model, bodies, args.warmup)
     except Refused as err:
@@ -209,8 +293,9 @@ def main(args) -> int:
     settings = served_settings(args.url) or {}
     shown = ", ".join(f"{k} {settings[k]:g}" for k in SHOWN if k in settings) or "not reported"
     start = args.start_rate or 0.5 / one
-    print(f"capacity of {args.model} at {args.url} (settings: {shown}); p99 SLO {args.slo_ms:g} ms, "
-          f"no errors; {args.step_s:g} s per rate, at most {args.max_steps} rates; one request at a time "
+    print(f"capacity of {args.model} at {args.url} (settings: {shown}; {pinned}); p99 SLO "
+          f"{args.slo_ms:g} ms, no errors; {args.step_s:g} s per rate, at most {args.max_steps} rates; "
+          "one request at a time "
           f"took {one * 1e3:.1f} ms (median of {args.warmup}), so the search starts at {start:.2f} req/s",
           flush=True)  # fmt: skip
     print(HEADER + "\n" + "".join(c if c == "|" else "-" for c in HEADER), flush=True)
@@ -228,6 +313,12 @@ def main(args) -> int:
     failed = [s.rate for s in steps if not s.passed and s.rate > capacity]
     above = f"{min(failed):.2f} req/s failed" if failed else "no higher rate tried: --max-steps or --max-rate"
     print(f"capacity: {capacity:.2f} req/s per replica (the highest rate that passed; {above})")
+    at = next(s for s in passed if s.rate == capacity)
+    if at.server_cpu_ms is None:
+        server = f"- (the server exports no {SERVER_CPU})"
+    else:  # CPU seconds per second: near the cores it may use, the server is CPU-bound
+        server = f"{at.server_cpu_ms:.2f} ms (busy {at.server_cpu_ms * at.achieved / 1e3:.2f} cores)"
+    print(f"CPU per request at {capacity:.2f} req/s: server {server}, client {fmt(at.client_cpu_ms, 2)} ms")
     demand, usable = args.vehicles * args.hz, capacity * args.headroom
     replicas = fleet_size(args.vehicles, args.hz, capacity, args.headroom)
     print(f"fleet: {args.vehicles} vehicles x {args.hz:g} Hz = {demand:.2f} req/s; per replica "

@@ -12,7 +12,7 @@ import time
 from collections import deque
 from collections.abc import Callable
 
-from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram
+from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, ProcessCollector
 from prometheus_client.core import GaugeMetricFamily
 
 LATENCY_BUCKETS = (0.001, 0.002, 0.003, 0.005, 0.0075, 0.01, 0.015, 0.02, 0.03, 0.05, 0.075, 0.1,
@@ -138,6 +138,9 @@ class ServiceMetrics:
         self.fps = FrameRate()
         self.ask = None  # AskMetrics, once an MLLM is served
         r.register(_ScrapeTime(self.fps, stream_counts, models, queue_depths))
+        # process_cpu_seconds_total, process_resident_memory_bytes...: the standard names dashboards
+        # and the load test's CPU per request read; read from /proc, so Linux only (elsewhere: none)
+        ProcessCollector(registry=r)
 
     def planned(self, model: str, mode: str, frames: int = 1) -> None:
         self.frames.labels(model, mode).inc(frames)

@@ -1,8 +1,10 @@
 """``python -m loadtest capacity`` against a real dima-serve (a subprocess, as an operator would run
 it): a row per rate tried whose verdict follows from its p99 and errors, the capacity the highest
-rate that passed, the fleet arithmetic printed from it; an SLO nothing meets exits 1, bad input 2."""
+rate that passed, the fleet arithmetic printed from it, CPU per request of the server (from its
+/metrics) and of the client; an SLO nothing meets exits 1, bad input 2; --pin-client pins."""
 
 import math
+import os
 import re
 from pathlib import Path
 
@@ -15,9 +17,14 @@ from tests.loadtest.conftest import FRAME_SIZE
 ARTIFACTS = Path(__file__).resolve().parents[2] / "artifacts"
 SLO_MS = 250  # the shipped Tiny answers these frames in ~45 ms one at a time here: 2 req/s passes
 
-# | rate | requests | achieved | p50 | p99 | errors | verdict |
+# | rate | requests | achieved | p50 | p99 | server CPU ms/req | client CPU ms/req | errors | verdict |
 ROW = re.compile(
-    r"^\| +([\d.]+) \| +(\d+) \| +([\d.]+) \| +(\S+) \| +(\S+) \| (.+?) \| (.+?) \|$", re.MULTILINE
+    r"^\| +([\d.]+) \| +(\d+) \| +([\d.]+) \| +(\S+) \| +(\S+) \| +(\S+) \| +(\S+) \| (.+?) \| (.+?) \|$",
+    re.MULTILINE,
+)
+AT_CAPACITY = re.compile(
+    r"^CPU per request at ([\d.]+) req/s: server ([\d.]+) ms \(busy ([\d.]+) cores\), client ([\d.]+) ms$",
+    re.MULTILINE,
 )
 FLEET = re.compile(
     r"^fleet: (\d+) vehicles x ([\d.]+) Hz = ([\d.]+) req/s; "
@@ -37,6 +44,18 @@ def url():
         proc.wait(10)
 
 
+@pytest.fixture
+def affinity():
+    """This process's CPUs, restored afterwards: ``main`` runs in-process and --pin-client pins it."""
+    if not hasattr(os, "sched_getaffinity"):
+        pytest.skip("no sched_getaffinity on this platform")
+    before = os.sched_getaffinity(0)
+    try:
+        yield before
+    finally:
+        os.sched_setaffinity(0, before)
+
+
 def capacity(capsys, *argv: str) -> tuple[int, str, str]:
     rc = main(["capacity", *argv])
     out = capsys.readouterr()
@@ -52,7 +71,7 @@ def test_capacity_is_the_highest_passing_rate_and_sizes_the_fleet(url, frame_cac
                             "--step-s", "1", "--max-steps", "4", "--start-rate", "2", "--slo-ms", str(SLO_MS),
                             "--vehicles", "37", "--hz", "2", "--headroom", "0.7")  # fmt: skip
     assert rc == 0, out + err
-    rows = [(float(m[1]), float(m[3]), m[5], m[6], m[7], int(m[2])) for m in ROW.finditer(out)]
+    rows = [(float(m[1]), float(m[3]), m[5], m[8], m[9], int(m[2])) for m in ROW.finditer(out)]
     assert 1 <= len(rows) <= 4, out
     for rate, achieved, p99, errors, verdict, n in rows:
         assert n == round(rate * 1), out  # --step-s 1 at that rate
@@ -75,6 +94,12 @@ def test_capacity_is_the_highest_passing_rate_and_sizes_the_fleet(url, frame_cac
     assert (float(m[4]), float(m[5])) == (0.7, found), out
     assert math.isclose(float(m[6]), 0.7 * found, abs_tol=0.006), out
     assert int(m[7]) == math.ceil(37 * 2 / (found * 0.7)), out
+    cpu = {float(m[1]): (float(m[6]), float(m[7])) for m in ROW.finditer(out)}
+    for server_ms, client_ms in cpu.values():  # ms of CPU per request answered, both sides measured
+        assert 0 < server_ms < 10_000 and client_ms > 0, out
+    at = AT_CAPACITY.search(out)
+    assert at and float(at[1]) == found and (float(at[2]), float(at[4])) == cpu[found], out
+    assert float(at[3]) > 0, out
     assert "assuming: every replica is this one" in out
     assert "req/s" in err  # the progress bar, on stderr
 
@@ -105,3 +130,28 @@ def test_an_unreachable_or_remote_server_exits_2(capsys):
     assert rc == 2 and f"cannot reach {dead}" in err, err
     rc, _, err = capacity(capsys, "--url", "http://192.0.2.1:8000")  # TEST-NET-1: never contacted
     assert rc == 2 and "not a loopback address" in err, err
+
+
+def test_pin_client_pins_the_load_generator(url, frame_cache, capsys, affinity):
+    first = min(affinity)
+    rc, out, err = capacity(capsys, "--url", url, *frames(frame_cache), "--warmup", "1", "--step-s", "1",
+                            "--max-steps", "1", "--start-rate", "2", "--slo-ms", str(SLO_MS),
+                            "--pin-client", str(first))  # fmt: skip
+    assert rc == 0, out + err
+    assert os.sched_getaffinity(0) == {first}  # still pinned: the fixture restores it
+    assert f"client pinned to CPU {first} of " in out.splitlines()[0], out
+
+
+@pytest.mark.parametrize("extra", ["", "{first},"])  # the kernel alone would drop 4096 from {first, 4096}
+def test_pin_client_to_a_cpu_that_is_not_there_exits_2(url, capsys, affinity, extra):
+    cpus = extra.format(first=min(affinity)) + "4096"
+    rc, out, err = capacity(capsys, "--url", url, "--pin-client", cpus)
+    assert rc == 2 and "CPU 4096 does not exist or is not allowed to this process" in err, err
+    assert os.sched_getaffinity(0) == affinity and "fleet:" not in out
+
+
+@pytest.mark.parametrize("cpus", ["", "a", "3-1", "-1", "1-"])
+def test_pin_client_needs_a_cpu_list(capsys, cpus):
+    with pytest.raises(SystemExit) as exited:  # argparse's own refusal, before any server is asked
+        main(["capacity", "--url", "http://127.0.0.1:1", "--pin-client", cpus])
+    assert exited.value.code == 2 and "expected CPUs as 1, 1,3 or 2-3" in capsys.readouterr().err

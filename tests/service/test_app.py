@@ -7,6 +7,7 @@ import json
 import httpx
 import numpy as np
 import pytest
+from prometheus_client.parser import text_string_to_metric_families
 
 from model.world.camera import CAMERAS
 from service.settings import Settings
@@ -168,6 +169,16 @@ def test_health_models_and_metrics(server, scene_jpegs):
         assert name in text, name
     series = 'dima_request_duration_seconds_count{code="200",endpoint="/plan",mode="vision",model="tiny"}'
     assert series in text
+
+
+def test_metrics_carry_the_standard_process_families(server):
+    # prometheus_client's ProcessCollector: the names dashboards and `loadtest capacity` read
+    families = {f.name: f for f in text_string_to_metric_families(httpx.get(f"{server.url}/metrics").text)}
+    cpu = families["process_cpu_seconds"]
+    assert cpu.type == "counter" and [s.name for s in cpu.samples] == ["process_cpu_seconds_total"]
+    assert cpu.samples[0].value > 0  # this process's CPU: the server runs in a thread of it
+    assert families["process_resident_memory_bytes"].samples[0].value > 2**20
+    assert {"process_start_time_seconds", "process_open_fds"} <= families.keys()
 
 
 def test_api_key_and_body_limit(model_repo, scene_jpegs):
