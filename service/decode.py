@@ -1,8 +1,11 @@
 """Camera frames in: JPEG or PNG bytes -> uint8 [H, W, 3] at the model's input size.
 
-A camera-size JPEG (1600x900) is decoded with libjpeg's DCT-domain downscaling (PIL's draft
-mode picks the largest 1/2, 1/4 or 1/8 scale that still covers the target), which costs a
-fraction of a full decode followed by a resize. Sizes are checked from the header before any
+A camera-size JPEG (1600x900) is decoded by libjpeg-turbo with DCT-domain downscaling (the
+largest 1/2, 1/4 or 1/8 scale that still covers the target), which costs a fraction of a full
+decode followed by a resize. ``simplejpeg`` drives libjpeg-turbo for JPEG: the same scaled pixels
+as PIL's draft mode (the same library underneath; equal to the last bit on the world's frames),
+without PIL's image-object overhead, and it releases the GIL. A JPEG in a colour space it does
+not convert (CMYK) and every PNG go through PIL. Sizes are checked from the header before any
 pixel is decoded, so a decompression bomb is refused cheaply.
 """
 
@@ -14,11 +17,13 @@ import time
 import warnings
 
 import numpy as np
+import simplejpeg
 from PIL import Image
 
 MAX_SIDE = 8192  # px: beyond any automotive camera
 MAX_PIXELS = 40_000_000
 _MAGIC = {b"\xff\xd8\xff": "JPEG", b"\x89PNG\r\n\x1a\n": "PNG"}
+_TURBO_SPACES = ("YCbCr", "Gray")  # JPEG colour spaces libjpeg-turbo converts to RGB itself
 
 
 class FrameError(ValueError):
@@ -36,19 +41,30 @@ class Opened:
     """A frame whose header is read and checked, not yet decoded."""
 
     def __init__(self, data: bytes):
-        self.kind = sniff(data)
+        self.kind, self.data, self.img = sniff(data), data, None
+        if self.kind == "JPEG":
+            try:
+                h, w, space, _ = simplejpeg.decode_jpeg_header(data)
+            except ValueError as err:
+                raise FrameError(f"corrupt JPEG image: {err}") from None
+            self.turbo = space in _TURBO_SPACES
+        if self.kind != "JPEG" or not self.turbo:
+            h, w = self._open_pil()
+        if not (0 < w <= MAX_SIDE and 0 < h <= MAX_SIDE and w * h <= MAX_PIXELS):
+            raise FrameError(_too_big(w, h))
+        self.hw = (h, w)
+
+    def _open_pil(self) -> tuple[int, int]:
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("error", Image.DecompressionBombWarning)
-                self.img = Image.open(io.BytesIO(data))
+                self.img = Image.open(io.BytesIO(self.data))
                 w, h = self.img.size
         except (Image.DecompressionBombError, Image.DecompressionBombWarning):
             raise FrameError(_too_big()) from None  # PIL refused it from the header alone
         except (OSError, SyntaxError, ValueError) as err:
             raise FrameError(f"corrupt {self.kind} image: {err}") from None
-        if not (0 < w <= MAX_SIDE and 0 < h <= MAX_SIDE and w * h <= MAX_PIXELS):
-            raise FrameError(_too_big(w, h))
-        self.hw = (h, w)
+        return h, w
 
     def work_px(self, size: tuple[int, int]) -> int:
         """Pixels the decoder will produce for a target ``size`` = (H, W): all of a PNG's, a
@@ -62,11 +78,17 @@ class Opened:
     def decode(self, size: tuple[int, int]) -> np.ndarray:
         """uint8 [H, W, 3] resized to ``size`` = (H, W)."""
         h, w = size
-        img = self.img
         try:
-            if self.kind == "JPEG":
-                img.draft("RGB", (w, h))  # DCT-domain downscale, still at least w x h
-            img = img.convert("RGB")
+            if self.img is None:  # libjpeg-turbo, scaled in the DCT domain; strict: a truncated file fails
+                img = simplejpeg.decode_jpeg(self.data, colorspace="RGB", min_height=h, min_width=w)
+                if img.shape[:2] == (h, w):
+                    return img
+                img = Image.fromarray(img)
+            else:
+                img = self.img
+                if self.kind == "JPEG":
+                    img.draft("RGB", (w, h))  # DCT-domain downscale, still at least w x h
+                img = img.convert("RGB")
             if img.size != (w, h):
                 img = img.resize((w, h), Image.Resampling.BILINEAR, reducing_gap=None)
             return np.asarray(img, dtype=np.uint8)

@@ -110,3 +110,28 @@ def test_frames_too_costly_to_decode_are_refused_by_their_headers(model_repo, sc
         assert "8000x4800 PNG" in r.json()["detail"]
         ok = httpx.post(f"{s.url}/plan", timeout=60, **multipart(scene_jpegs[0], {"command": "left"}))
         assert ok.status_code == 200
+
+
+@pytest.mark.parametrize("mode, kw", [("L", {}), ("CMYK", {}), ("RGB", {"progressive": True})])
+def test_grey_cmyk_and_progressive_jpegs_decode_like_pil(camera_frame, mode, kw):
+    """libjpeg-turbo converts grey (and reads progressive scans) itself; a CMYK JPEG, which it does
+    not convert to RGB, goes through PIL: all three give PIL's own scaled pixels."""
+    img = Image.fromarray(camera_frame).convert(mode)
+    buf = io.BytesIO()
+    img.save(buf, format="JPEG", quality=90, **kw)
+    data = buf.getvalue()
+    got, src = decode_frame(data, (96, 160))
+    ref = Image.open(io.BytesIO(data))
+    ref.draft("RGB", (160, 96))
+    ref = ref.convert("RGB").resize((160, 96), Image.Resampling.BILINEAR, reducing_gap=None)
+    assert src == (900, 1600) and got.shape == (96, 160, 3)
+    assert np.abs(got.astype(int) - np.asarray(ref).astype(int)).max() <= 1  # CMYK: PIL's own path, equal
+
+
+def test_a_jpeg_header_past_the_bounds_is_refused_before_decoding():
+    # a real 16x16 JPEG whose SOF0 frame header is rewritten to claim 9000 x 9000
+    data = bytearray(_encode(np.zeros((16, 16, 3), np.uint8), "JPEG"))
+    sof = data.index(b"\xff\xc0")
+    data[sof + 5 : sof + 9] = struct.pack(">HH", 9000, 9000)
+    with pytest.raises(FrameError, match="out of bounds"):
+        decode_frame(bytes(data), (96, 160))

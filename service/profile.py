@@ -1,0 +1,263 @@
+"""Where one ``/plan`` request's CPU goes: ``python -m service.profile [--model_dir artifacts]
+[--model tiny] [--runs 200] [--threads 2] [--spy-rate 200] [--json out.json]``.
+
+Three measurements, one after the other (on two cores they would skew each other):
+1. each stage's floor alone, in this process (``service.floors``): wall p50 and CPU per call;
+2. a bare ASGI echo of the same body under uvicorn: the HTTP floor, client p50 and server CPU;
+3. a real ``dima-serve`` answering the same ``/plan`` body from one sequential client, sampled by
+   ``py-spy`` (a sampling profiler that reads the process from outside, so the server runs
+   unmodified): each sampled stack is charged to the innermost stage it is in, and the server's
+   CPU per request is read from ``/proc``. What the sampler cannot see (native threads: ONNX
+   Runtime's pool) is that total less what it sampled.
+The table sets each stage's CPU in the server beside its floor; the lines below it check the
+issue's latency bars against the floors of the same run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from model.world.camera import CAMERAS
+from service import floors
+from service.bench import EXAMPLE, camera_frames, decoded, free_port, start_server
+from service.models import ServedModel
+from service.schemas import PlanMeta, PlanResponse
+
+# (stage, test on one sampled frame "func (file:line)"). A sample is charged to the stage of the
+# innermost frame that passes a test before the last; only a stack with none is the framework's
+# (so starlette reading the body inside read_multipart is the multipart stage's)
+RULES = (
+    ("inference (ORT)", lambda fn, f: "onnxruntime" in f),
+    ("resize", lambda fn, f: fn == "resize" and "PIL" in f),
+    ("decode (JPEG)", lambda fn, f: "simplejpeg" in f or "PIL" in f or "service/decode.py" in f
+     or fn in ("decode_frames", "_timed_decode")),  # fmt: skip
+    ("multipart", lambda fn, f: "multipart" in f or "formparsers" in f or fn == "read_multipart"),
+    ("stream state", lambda fn, f: "service/streams.py" in f),
+    ("feed", lambda fn, f: fn == "feed" and "service/models.py" in f),
+    ("batcher", lambda fn, f: "service/batcher.py" in f),
+    ("metrics", lambda fn, f: "prometheus_client" in f or "service/metrics.py" in f),
+    ("response (build, JSON)", lambda fn, f: "pydantic" in f or "json" in f or "responses.py" in f
+     or "model/postprocess" in f or fn in ("serialize_response", "jsonable_encoder", "plan")),  # fmt: skip
+    ("HTTP + framework", lambda fn, f: any(k in f for k in ("uvicorn", "httptools", "starlette", "fastapi",
+                                                            "asyncio", "uvloop", "anyio", "service/"))),
+)  # fmt: skip
+OTHER, UNSEEN = "other Python", "native threads (unsampled)"
+
+
+def stage_of(stack: list[str]) -> str:
+    """The stage a sampled stack (root first, frames as py-spy writes them) is charged to."""
+    frames = [frame.partition(" (")[::2] for frame in reversed(stack)]
+    for rules in (RULES[:-1], RULES[-1:]):
+        for fn, where in frames:
+            for stage, test in rules:
+                if test(fn, where):
+                    return stage
+    return OTHER
+
+
+def read_raw(text: str) -> Counter:
+    """py-spy's ``--format raw`` (``frame;frame;... count``, a line a stack) -> samples per stage."""
+    per = Counter()
+    for line in text.splitlines():
+        stack, _, count = line.rpartition(" ")
+        if stack and count.isdigit():
+            per[stage_of(stack.split(";"))] += int(count)
+    return per
+
+
+def cpu_s(pid: int) -> float:
+    """User + system CPU seconds of a process, all its threads, from /proc."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rpartition(")")[2].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def floor(fn, runs: int) -> dict:
+    """Wall p50 (ms) and CPU per call (ms, every thread of this process) of ``fn``."""
+    c = time.process_time()
+    times = floors.timed(fn, runs)
+    cpu = (time.process_time() - c) / (runs + 3)
+    return {"wall_ms": float(np.median(times) * 1e3), "cpu_ms": cpu * 1e3}
+
+
+def post_loop(url: str, path: str, body: bytes, ctype: str, runs: int, pid: int, label: str) -> dict:
+    """One client posting ``body`` ``runs`` times in sequence: client p50 ms, server CPU ms per
+    request, and the server's timing medians when it sends them."""
+    import httpx
+
+    times, timing = [], []
+    with httpx.Client(base_url=url, timeout=30, headers={"content-type": ctype}) as client:
+        for _ in range(5):  # warm the connection and the caches
+            client.post(path, content=body).raise_for_status()
+        c = cpu_s(pid)
+        for _ in tqdm(range(runs), desc=label, unit="req", leave=False):
+            t = time.perf_counter()
+            r = client.post(path, content=body)
+            times.append(time.perf_counter() - t)
+            if r.status_code != 200:
+                raise RuntimeError(f"{path} answered {r.status_code}: {r.text[:300]}")
+            if "timing" in (js := r.json()):
+                timing.append(js["timing"])
+        cpu = (cpu_s(pid) - c) / runs
+    med = {k: float(np.median([t[k] for t in timing])) for k in timing[0]} if timing else None
+    return {"p50_ms": float(np.median(times) * 1e3), "cpu_ms": cpu * 1e3, "server_ms": med}
+
+
+def echo_floor(body: bytes, ctype: str, runs: int) -> dict:
+    port = free_port()
+    cmd = [sys.executable, "-m", "uvicorn", "service.floors:echo", "--port", str(port),
+           "--log-level", "warning", "--no-access-log"]  # fmt: skip
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    import httpx
+
+    url = f"http://127.0.0.1:{port}"
+    try:
+        for _ in range(200):
+            try:
+                httpx.post(url, content=b"", timeout=1)
+                break
+            except httpx.TransportError:
+                time.sleep(0.1)
+        return post_loop(url, "/", body, ctype, runs, proc.pid, "ASGI echo")
+    finally:
+        proc.terminate()
+        proc.wait(10)
+
+
+def spied(url: str, pid: int, body: bytes, ctype: str, model: str, runs: int, rate: int) -> dict:
+    """``post_loop`` against dima-serve with py-spy sampling it: adds samples per stage (ms per request)."""
+    spy = shutil.which("py-spy") or str(Path(sys.executable).with_name("py-spy"))
+    with tempfile.TemporaryDirectory() as tmp:
+        raw = Path(tmp) / "raw.txt"
+        cmd = [spy, "record", "--pid", str(pid), "--rate", str(rate), "--format", "raw", "--nonblocking",
+               "--output", str(raw)]  # fmt: skip
+        sampler = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        time.sleep(1.0)  # py-spy attaches
+        if sampler.poll() is not None:
+            raise RuntimeError(f"py-spy could not sample the server: {sampler.stderr.read()[-500:]}")
+        try:
+            out = post_loop(url, f"/plan?model={model}", body, ctype, runs, pid, f"/plan {model}")
+        finally:
+            sampler.send_signal(signal.SIGINT)  # py-spy writes what it has on Ctrl-C
+            sampler.wait(30)
+        samples = read_raw(raw.read_text()) if raw.is_file() else Counter()
+    # the warm-up and the attach pause are sampled too, but an idle server gives no samples
+    ms = {stage: n / rate / (runs + 5) * 1e3 for stage, n in samples.items()}
+    ms[UNSEEN] = max(0.0, out["cpu_ms"] - sum(ms.values()))
+    return out | {"stages_ms": ms}
+
+
+def response_floor(model: ServedModel, item, meta: PlanMeta) -> callable:
+    out = model.run([item])[0]
+    times = model.waypoint_times
+
+    def build() -> bytes:
+        return PlanResponse(
+            request_id="0" * 32, model=model.name, version=model.version, mode="vision", command=meta.command,
+            waypoints=[{"t": t, "x": float(x), "y": float(y)} for t, (x, y) in zip(times, out["trajectory"],
+                                                                                     strict=True)],
+            previous_frame="no_stream", used_previous_frame=False, batch_size=1,
+            timing={"decode_ms": 1.0, "queue_ms": 1.0, "inference_ms": 1.0, "total_ms": 1.0},
+        ).model_dump_json(exclude_none=True).encode()  # fmt: skip
+
+    return build
+
+
+def measure_floors(model: ServedModel, frames: dict[str, bytes], body: bytes, ctype: str, meta: PlanMeta,
+                   runs: int) -> tuple[dict, dict]:  # fmt: skip
+    """The floors by stage, and the server's own decode path alone (header checks, decode, resize)."""
+    size, jpegs = model.image_size, [frames[c] for c in CAMERAS]
+    item = decoded(model, frames, meta)
+    feed = model.feed([item])
+    scaled = floors.jpeg_scaled(jpegs, size)
+    floor_of = {
+        "multipart": floor(floors.multipart_parser(body, ctype), runs),
+        "decode (JPEG)": floor(lambda: floors.jpeg_scaled(jpegs, size), runs),
+        "resize": floor(floors.resize_only(scaled, size), runs),
+        "feed": floor(lambda: model.feed([item]), runs),
+        "inference (ORT)": floor(lambda: model.session.run(None, feed), runs),
+        "response (build, JSON)": floor(response_floor(model, item, meta), runs),
+    }
+    return floor_of, floor(lambda: floors.server_decode(jpegs, size), runs)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m service.profile", description=__doc__.split("\n")[0])
+    p.add_argument("--model_dir", type=Path, default=Path("artifacts"))
+    p.add_argument("--model", default="tiny")
+    p.add_argument("--runs", type=int, default=200)
+    p.add_argument("--threads", type=int, default=2, help="ONNX Runtime threads, alone and in the server")
+    p.add_argument("--spy-rate", type=int, default=200, help="py-spy samples a second")
+    p.add_argument("--json", type=Path, help="write the figures here too")
+    args = p.parse_args(argv)
+    if not (args.model_dir / args.model / "planner.onnx").is_file():
+        print(f"no planner.onnx for {args.model} under {args.model_dir} (run python -m export)",
+              file=sys.stderr)  # fmt: skip
+        return 2
+    meta_json = (EXAMPLE / "meta.json").read_text()
+    meta = PlanMeta(**{k: v for k, v in json.loads(meta_json).items() if k in ("command", "ego_status")})
+    frames = camera_frames()
+    body, ctype = floors.multipart_body(frames, meta.model_dump_json(exclude_none=True))
+
+    floor_of, server_decode = measure_floors(ServedModel(args.model_dir / args.model, args.threads), frames,
+                                             body, ctype, meta, args.runs)  # fmt: skip
+    echo = echo_floor(body, ctype, args.runs)
+    floor_of["HTTP + framework"] = {"wall_ms": echo["p50_ms"], "cpu_ms": echo["cpu_ms"]}
+
+    proc, url = start_server(args.model_dir, [args.model], args.threads)
+    try:
+        served = spied(url, proc.pid, body, ctype, args.model, args.runs, args.spy_rate)
+    finally:
+        proc.terminate()
+        proc.wait(10)
+    report(args, floor_of, server_decode, echo, served)
+    if args.json:
+        args.json.write_text(json.dumps({"model": args.model, "threads": args.threads, "runs": args.runs,
+                                         "floors": floor_of, "server_decode": server_decode, "echo": echo,
+                                         "served": served}, indent=1))  # fmt: skip
+    return 0
+
+
+def report(args, floor_of: dict, server_decode: dict, echo: dict, served: dict) -> None:
+    stages = served["stages_ms"]
+    print(f"{os.cpu_count()} CPUs, {args.model}, ONNX Runtime {args.threads} threads, {args.runs} requests, "
+          f"one client, six 1600x900 JPEGs; py-spy at {args.spy_rate} Hz")  # fmt: skip
+    print("| stage | server CPU ms/request | floor alone: CPU ms (wall p50 ms) |")
+    print("|---|---:|---:|")
+    order = [s for s, _ in RULES] + [OTHER, UNSEEN]
+    for stage in order:
+        f = floor_of.get(stage)
+        alone = "-" if f is None else f"{f['cpu_ms']:.2f} ({f['wall_ms']:.2f})"
+        print(f"| {stage} | {stages.get(stage, 0.0):.2f} | {alone} |")
+    total_floor = sum(f["cpu_ms"] for f in floor_of.values())
+    print(f"| **all** | **{served['cpu_ms']:.2f}** | **{total_floor:.2f}** |")
+    s = served["server_ms"]
+    print(f"\n/plan p50 {served['p50_ms']:.1f} ms (server: decode {s['decode_ms']:.1f}, queue "
+          f"{s['queue_ms']:.1f}, inference {s['inference_ms']:.1f}); bare ASGI echo p50 "
+          f"{echo['p50_ms']:.1f} ms")  # fmt: skip
+    print(f"server CPU per request {served['cpu_ms']:.1f} ms = {served['cpu_ms'] / total_floor:.2f}x the sum "
+          f"of the floors ({total_floor:.1f} ms)")  # fmt: skip
+    jpeg, ort = floor_of["decode (JPEG)"]["wall_ms"], floor_of["inference (ORT)"]["wall_ms"]
+    bar = jpeg + ort + 3.0
+    print(f"bar: /plan p50 {served['p50_ms']:.1f} ms <= JPEG floor {jpeg:.1f} + ORT alone {ort:.1f} + 3 = "
+          f"{bar:.1f} ms: {'met' if served['p50_ms'] <= bar else 'missed'}")  # fmt: skip
+    print(f"bar: in-server inference {s['inference_ms']:.1f} ms within 10% of ORT alone {ort:.1f} ms: "
+          f"{s['inference_ms'] / ort:.2f}x, {'met' if s['inference_ms'] <= 1.1 * ort else 'missed'}")
+    print(f"server decode alone {server_decode['wall_ms']:.1f} ms vs its JPEG floor {jpeg:.1f} ms; in the "
+          f"server {s['decode_ms']:.1f} ms")  # fmt: skip
+
+
+if __name__ == "__main__":
+    sys.exit(main())
