@@ -79,10 +79,12 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def start_server(model_dir: Path, models: list[str], threads: int) -> tuple[subprocess.Popen, str]:
+def start_server(model_dir: Path, models: list[str], threads: int, extra: tuple[str, ...] = ()
+                 ) -> tuple[subprocess.Popen, str]:  # fmt: skip
+    """``dima-serve`` on a free port (``extra``: more of its flags), once ``/readyz`` answers 200."""
     port = free_port()
     cmd = [sys.executable, "-m", "service", "--model_dir", str(model_dir), "--models", json.dumps(models),
-           "--port", str(port), "--ort_threads", str(threads)]  # fmt: skip
+           "--port", str(port), "--ort_threads", str(threads), *extra]  # fmt: skip
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     url = f"http://127.0.0.1:{port}"
     import httpx

@@ -99,14 +99,18 @@ def folder_frames(root: Path) -> list[dict[str, bytes]]:
     return [{c: (d / f"{c}.jpg").read_bytes() for c in CAMERAS} for d in sets]
 
 
-def p50_ms(fn: Callable[[], object], runs: int) -> float:
-    fn()
-    times = []
-    for _ in range(runs):
-        t = time.perf_counter()
+def interleaved_p50_ms(calls: dict[str, Callable[[], object]], runs: int) -> dict[str, float]:
+    """p50 ms of each call, timed in rounds of one call each, so a shared host's drift over the
+    run lands on every candidate alike rather than on whichever ran in a slow minute."""
+    for fn in calls.values():
         fn()
-        times.append(time.perf_counter() - t)
-    return float(np.median(times) * 1e3)
+    times = {k: [] for k in calls}
+    for _ in tqdm(range(runs), desc="decode rounds", unit="round", leave=False):
+        for k, fn in calls.items():
+            t = time.perf_counter()
+            fn()
+            times[k].append(time.perf_counter() - t)
+    return {k: float(np.median(v) * 1e3) for k, v in times.items()}
 
 
 def plans(model: ServedModel, images: list[np.ndarray], src_hw: tuple[int, int]) -> np.ndarray:
@@ -152,22 +156,30 @@ def main(argv: list[str] | None = None) -> int:
     pool = ThreadPoolExecutor(1)  # the second thread; the first is this one
     one = frames[0]
     print(f"{len(frames)} frames of six {src_hw[1]}x{src_hw[0]} JPEGs to {size[1]}x{size[0]} ({args.model}); "
-          f"p50 of {args.runs} decodes of one frame's six cameras")  # fmt: skip
+          f"p50 of {args.runs} interleaved rounds of one frame's six cameras")  # fmt: skip
     print("| decoder | one thread ms | two threads ms | pixels vs PIL draft: max / mean | "
           "plan vs PIL draft: max / mean m |")  # fmt: skip
     print("|---|---:|---:|---:|---:|")
+    def one_thread(d: Decoder) -> Callable[[], list]:
+        return lambda: [d(one[c], size) for c in CAMERAS]
+
+    def two_threads(d: Decoder) -> Callable[[], list]:
+        def split():
+            half = pool.submit(lambda: [d(one[c], size) for c in CAMERAS[:3]])
+            return [d(one[c], size) for c in CAMERAS[3:]] + half.result()
+
+        return split
+
+    usable = {n: d for n, d in candidates.items() if callable(d)}
+    calls = {(n, 1): one_thread(d) for n, d in usable.items()}
+    calls |= {(n, 2): two_threads(d) for n, d in usable.items()}
+    p50 = interleaved_p50_ms(calls, args.runs)
     rows = []
     for name, dec in candidates.items():
         if not callable(dec):
             print(f"| {name} | not available: {dec} | | | |")
             continue
-        seq = p50_ms(lambda d=dec: [d(one[c], size) for c in CAMERAS], args.runs)
-
-        def split(d=dec):
-            half = pool.submit(lambda: [d(one[c], size) for c in CAMERAS[:3]])
-            return [d(one[c], size) for c in CAMERAS[3:]] + half.result()
-
-        par = p50_ms(split, args.runs)
+        seq, par = p50[name, 1], p50[name, 2]
         px = np.abs(np.stack(decoded[name]).astype(np.int16) - np.stack(ref).astype(np.int16))
         dplan = np.linalg.norm(plans(model, decoded[name], src_hw) - ref_plan, axis=-1)
         rows.append({"decoder": name, "one_thread_ms": seq, "two_threads_ms": par, "px_max": int(px.max()),

@@ -35,9 +35,11 @@ class PlanInput:
 
 
 class ServedModel:
-    def __init__(self, folder: Path, threads: int, int8: bool = False):
+    def __init__(self, folder: Path, threads: int, int8: bool = False, spin: bool = False):
         """``int8``: serve ``planner.int8.onnx`` (``python -m export.quantize`` keeps one only where
-        it is faster and costs under 5% of L2) instead of the float graph."""
+        it is faster and costs under 5% of L2) instead of the float graph. ``spin``: ONNX Runtime's
+        intra-op threads busy-wait for work after each run (ONNX Runtime's own default), or sleep
+        (the service's default, ``Settings.ort_spin``)."""
         import onnxruntime as ort
 
         self.folder = folder
@@ -51,6 +53,9 @@ class ServedModel:
         opts = ort.SessionOptions()
         opts.intra_op_num_threads = threads
         opts.inter_op_num_threads = 1
+        # a spinning pool thread holds its core for a while after each run, which the next
+        # request's decoding on the same two cores then waits for
+        opts.add_session_config_entry("session.intra_op.allow_spinning", "1" if spin else "0")
         # export saved the graph at the portable "extended" level; "all" adds the NCHWc layout
         # transforms, tuned to this CPU's vector width (ONNX Runtime warns against saving those),
         # so they are applied here, once per session: on Tiny they halve the latency
@@ -134,14 +139,16 @@ class ServedModel:
                 self.run([frame] * batch)
 
 
-def load_model(model_dir: Path, name: str, threads: int, int8: bool = False) -> ServedModel:
+def load_model(
+    model_dir: Path, name: str, threads: int, int8: bool = False, spin: bool = False
+) -> ServedModel:
     """One model from the repository; any failure (missing, tampered, unreadable graph) is a
     ModelLoadError that says which file and why."""
     folder = Path(model_dir) / name
     if not folder.is_dir():
         raise ModelLoadError(f"no model folder {folder} (see DIMA_MODEL_DIR, DIMA_MODELS)")
     try:
-        return ServedModel(folder, threads, int8)
+        return ServedModel(folder, threads, int8, spin)
     except ModelLoadError:
         raise
     except Exception as err:  # onnxruntime's own errors (a corrupt graph) and bad manifests

@@ -47,18 +47,18 @@ def rig_ego2img(h: int, w: int) -> np.ndarray:
     return e2i
 
 
-def decode_frames(
+def open_frames(
     model: ServedModel,
     frames: dict[str, bytes],
     meta: PlanMeta,
     rate: DecodeRate | None = None,
     budget_s: float = math.inf,
     left_s: float = math.inf,
-) -> tuple[np.ndarray, np.ndarray]:
-    """All six cameras, in the calling thread (a decode-pool thread when serving) -> images uint8
-    [6, H, W, 3] at the model's size, ego2img [6, 4, 4] for that size. The headers come first:
-    frames whose declared pixels would take longer than ``budget_s`` to decode are refused (422),
-    and ones that would not decode in the ``left_s`` the request has left get 504, undecoded."""
+) -> tuple[dict[str, Opened], np.ndarray]:
+    """The six frames' headers, read and checked before any pixel is decoded -> (camera -> its
+    opened frame, ego2img [6, 4, 4] scaled to the model's size). Frames whose declared pixels would
+    take longer than ``budget_s`` to decode are refused (422), and ones that would not decode in
+    the ``left_s`` the request has left get 504."""
     opened = {}
     for cam in CAMERAS:
         try:
@@ -78,15 +78,36 @@ def decode_frames(
     if est > left_s:
         raise ApiError(504, "deadline", f"~{est * 1e3:.3g} ms of decoding would not end in the "
                        f"{max(0.0, left_s) * 1e3:.3g} ms left before the deadline")  # fmt: skip
-    images = []
-    for cam in CAMERAS:
-        try:
-            images.append(opened[cam].decode(model.image_size))
-        except FrameError as err:
-            raise ApiError(422, "bad_image", f"{cam}: {err}") from None
     src_hw = sizes[0]
     e2i = np.asarray(meta.ego2img, np.float32) if meta.ego2img is not None else rig_ego2img(*src_hw)
-    return np.stack(images), scale_ego2img(e2i, src_hw, model.image_size)
+    return opened, scale_ego2img(e2i, src_hw, model.image_size)
+
+
+def decode_opened(
+    opened: dict[str, Opened], cams: tuple[str, ...], size: tuple[int, int]
+) -> list[np.ndarray]:
+    """``cams``' frames decoded to ``size`` = (H, W): uint8 [H, W, 3] each, in order."""
+    images = []
+    for cam in cams:
+        try:
+            images.append(opened[cam].decode(size))
+        except FrameError as err:
+            raise ApiError(422, "bad_image", f"{cam}: {err}") from None
+    return images
+
+
+def decode_frames(
+    model: ServedModel,
+    frames: dict[str, bytes],
+    meta: PlanMeta,
+    rate: DecodeRate | None = None,
+    budget_s: float = math.inf,
+    left_s: float = math.inf,
+) -> tuple[np.ndarray, np.ndarray]:
+    """All six cameras in the calling thread -> images uint8 [6, H, W, 3] at the model's size,
+    ego2img [6, 4, 4] for that size (the checks of ``open_frames`` first)."""
+    opened, ego2img = open_frames(model, frames, meta, rate, budget_s, left_s)
+    return np.stack(decode_opened(opened, CAMERAS, model.image_size)), ego2img
 
 
 def remaining_s(state: AppState, t0: float) -> float:
@@ -97,10 +118,39 @@ def _deadline(state: AppState) -> ApiError:
     return ApiError(504, "deadline", f"no plan within {state.settings.deadline_ms:g} ms")
 
 
-def _timed_decode(*args) -> tuple[np.ndarray, np.ndarray, float]:
+def _timed(fn, *args):
     t = time.perf_counter()
-    images, ego2img = decode_frames(*args)
-    return images, ego2img, time.perf_counter() - t
+    out = fn(*args)
+    return out, time.perf_counter() - t
+
+
+async def decode_in_pool(state: AppState, model: ServedModel, meta: PlanMeta, frames: dict[str, bytes],
+                         t0: float) -> tuple[np.ndarray, np.ndarray, float]:  # fmt: skip
+    """The headers read and checked in the decode pool (a PNG's ancillary chunks can take real
+    work to read: never on the event loop), then the six cameras decoded there split over its
+    threads, three and three with two: on an idle server the second core would otherwise sit out
+    the decode. No pool thread ever waits for another's task, so a busy pool cannot deadlock.
+    -> (images uint8 [6, H, W, 3], ego2img [6, 4, 4], the decode work in seconds: the threads'
+    time, not the wait for them)."""
+    loop = asyncio.get_running_loop()
+    budget, left = state.settings.decode_budget_ms / 1e3, remaining_s(state, t0)
+    (opened, ego2img), open_s = await loop.run_in_executor(
+        state.decoding, _timed, open_frames, model, frames, meta, state.decode_rate, budget, left
+    )
+    n = max(1, min(state.settings.decode_threads, len(CAMERAS)))
+    groups = [CAMERAS[i::n] for i in range(n)]  # camera i in group i % n
+    size = model.image_size
+    parts = await asyncio.gather(
+        *(loop.run_in_executor(state.decoding, _timed, decode_opened, opened, g, size) for g in groups),
+        return_exceptions=True,  # every part retrieved, the first failure raised below
+    )
+    for part in parts:
+        if isinstance(part, BaseException):
+            raise part
+    by_cam = {}
+    for g, (imgs, _) in zip(groups, parts, strict=True):
+        by_cam.update(zip(g, imgs, strict=True))
+    return np.stack([by_cam[c] for c in CAMERAS]), ego2img, open_s + sum(s for _, s in parts)
 
 
 async def _decode_and_run(
@@ -115,15 +165,9 @@ async def _decode_and_run(
     its headers first), the stream's previous state, the batch. -> (outputs, BatchInfo, decode
     seconds, the frame as planned (its prev_bev: the state fused, or None), why)."""
     model = state.models[model_name]
-    loop = asyncio.get_running_loop()
     td = time.perf_counter()
-    budget, left = state.settings.decode_budget_ms / 1e3, remaining_s(state, t0)
-    # one pool task per request, not per camera: splitting the six cameras measured no faster
-    # (PNG 7.0 ms either way) and costs six executor round trips on the hot path
-    images, ego2img, work_s = await loop.run_in_executor(
-        state.decoding, _timed_decode, model, frames, meta, state.decode_rate, budget, left
-    )
-    decode_s = time.perf_counter() - td  # with the wait for a decode thread
+    images, ego2img, work_s = await decode_in_pool(state, model, meta, frames, t0)
+    decode_s = time.perf_counter() - td  # with the wait for the decode threads
     state.metrics.decode.labels(model_name).observe(decode_s)
     state.admission[model_name].observe_decode(work_s)  # the cost itself: the wait is the backlog
 

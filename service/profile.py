@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -25,6 +26,7 @@ import sys
 import tempfile
 import time
 from collections import Counter
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -43,23 +45,24 @@ RULES = (
     ("inference (ORT)", lambda fn, f: "onnxruntime" in f),
     ("resize", lambda fn, f: fn == "resize" and "PIL" in f),
     ("decode (JPEG)", lambda fn, f: "simplejpeg" in f or "PIL" in f or "service/decode.py" in f
-     or fn in ("decode_frames", "_timed_decode")),  # fmt: skip
+     or fn in ("decode_in_pool", "open_frames", "decode_opened", "decode_frames")),  # fmt: skip
     ("multipart", lambda fn, f: "multipart" in f or "formparsers" in f or fn == "read_multipart"),
     ("stream state", lambda fn, f: "service/streams.py" in f),
     ("feed", lambda fn, f: fn == "feed" and "service/models.py" in f),
-    ("batcher", lambda fn, f: "service/batcher.py" in f),
+    ("batcher", lambda fn, f: "service/batcher.py" in f or fn == "_decode_and_run"),  # the glue to it
     ("metrics", lambda fn, f: "prometheus_client" in f or "service/metrics.py" in f),
     ("response (build, JSON)", lambda fn, f: "pydantic" in f or "json" in f or "responses.py" in f
      or "model/postprocess" in f or fn in ("serialize_response", "jsonable_encoder", "plan")),  # fmt: skip
     ("HTTP + framework", lambda fn, f: any(k in f for k in ("uvicorn", "httptools", "starlette", "fastapi",
                                                             "asyncio", "uvloop", "anyio", "service/"))),
 )  # fmt: skip
-OTHER, UNSEEN = "other Python", "native threads (unsampled)"
+OTHER, NATIVE = "other Python", "native threads (ORT's pool)"
 
 
 def stage_of(stack: list[str]) -> str:
     """The stage a sampled stack (root first, frames as py-spy writes them) is charged to."""
-    frames = [frame.partition(" (")[::2] for frame in reversed(stack)]
+    # py-spy names methods Class.method: the tests look at the function's own name
+    frames = [(fn.rpartition(".")[2], where) for fn, _, where in (f.partition(" (") for f in reversed(stack))]
     for rules in (RULES[:-1], RULES[-1:]):
         for fn, where in frames:
             for stage, test in rules:
@@ -68,20 +71,79 @@ def stage_of(stack: list[str]) -> str:
     return OTHER
 
 
-def read_raw(text: str) -> Counter:
-    """py-spy's ``--format raw`` (``frame;frame;... count``, a line a stack) -> samples per stage."""
-    per = Counter()
+THREAD = re.compile(r"^thread \((\d+)\)(?:: (.*))?$")  # py-spy --threads: "thread (TID): name"
+
+
+@dataclass
+class Sampled:
+    """One thread's samples: its Python name, samples per stage, per (stage, innermost frame)."""
+
+    name: str
+    stages: Counter = field(default_factory=Counter)
+    leaves: Counter = field(default_factory=Counter)
+
+
+def read_raw(text: str) -> dict[int, Sampled]:
+    """py-spy's ``--format raw --threads`` (``thread (TID): name;frame;... count``, a line a
+    stack) -> the sampled threads by OS thread id."""
+    threads: dict[int, Sampled] = {}
     for line in text.splitlines():
         stack, _, count = line.rpartition(" ")
-        if stack and count.isdigit():
-            per[stage_of(stack.split(";"))] += int(count)
-    return per
+        frames = stack.split(";")
+        head = THREAD.match(frames[0])
+        if head is None or not count.isdigit() or len(frames) < 2:
+            continue
+        t = threads.setdefault(int(head[1]), Sampled(head[2] or "?"))
+        stage = stage_of(frames[1:])
+        t.stages[stage] += int(count)
+        t.leaves[stage, frames[-1]] += int(count)
+    return threads
 
 
 def cpu_s(pid: int) -> float:
     """User + system CPU seconds of a process, all its threads, from /proc."""
     fields = Path(f"/proc/{pid}/stat").read_text().rpartition(")")[2].split()
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def thread_cpu(pid: int) -> dict[int, float]:
+    """CPU seconds (user + system) of each thread of a process, by OS thread id, from /proc."""
+    out = {}
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            fields = (task / "stat").read_text().rpartition(")")[2].split()
+        except OSError:  # it ended between the listing and the read
+            continue
+        out[int(task.name)] = (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    return out
+
+
+def charge(cpu_ms: dict[int, float], sampled: dict[int, Sampled]) -> dict:
+    """Each thread's CPU (exact, from /proc) split over stages in proportion to its samples; a
+    thread the sampler never saw is native (ONNX Runtime's pool: no Python frames to sample).
+    -> {"stages_ms", "threads_ms" (by role: the Python name less its pool index), "top_frames"
+    (overall), "thread_frames" (role -> its top frames)}."""
+    stages, roles, leaves, by_role = Counter(), Counter(), Counter(), {}
+    for tid, ms in cpu_ms.items():
+        t = sampled.get(tid)
+        total = sum(t.stages.values()) if t else 0
+        if not total:
+            stages[NATIVE] += ms
+            roles[NATIVE] += ms
+            continue
+        role = re.sub(r"_\d+$", "", t.name)
+        roles[role] += ms
+        for stage, n in t.stages.items():
+            stages[stage] += ms * n / total
+        for key, n in t.leaves.items():
+            leaves[key] += ms * n / total
+            by_role.setdefault(role, Counter())[key] += ms * n / total
+
+    def top(c: Counter, k: int) -> list[dict]:
+        return [{"stage": st, "frame": fr, "ms": ms} for (st, fr), ms in c.most_common(k)]
+
+    return {"stages_ms": dict(stages), "threads_ms": dict(roles), "top_frames": top(leaves, 12),
+            "thread_frames": {role: top(c, 6) for role, c in by_role.items()}}  # fmt: skip
 
 
 def floor(fn, runs: int) -> dict:
@@ -101,7 +163,7 @@ def post_loop(url: str, path: str, body: bytes, ctype: str, runs: int, pid: int,
     with httpx.Client(base_url=url, timeout=30, headers={"content-type": ctype}) as client:
         for _ in range(5):  # warm the connection and the caches
             client.post(path, content=body).raise_for_status()
-        c = cpu_s(pid)
+        c, threads = cpu_s(pid), thread_cpu(pid)
         for _ in tqdm(range(runs), desc=label, unit="req", leave=False):
             t = time.perf_counter()
             r = client.post(path, content=body)
@@ -111,8 +173,11 @@ def post_loop(url: str, path: str, body: bytes, ctype: str, runs: int, pid: int,
             if "timing" in (js := r.json()):
                 timing.append(js["timing"])
         cpu = (cpu_s(pid) - c) / runs
+        after = thread_cpu(pid)
+    per_thread = {tid: (v - threads.get(tid, 0.0)) / runs * 1e3 for tid, v in after.items()}
     med = {k: float(np.median([t[k] for t in timing])) for k in timing[0]} if timing else None
-    return {"p50_ms": float(np.median(times) * 1e3), "cpu_ms": cpu * 1e3, "server_ms": med}
+    return {"p50_ms": float(np.median(times) * 1e3), "cpu_ms": cpu * 1e3, "server_ms": med,
+            "thread_cpu_ms": per_thread}  # fmt: skip
 
 
 def echo_floor(body: bytes, ctype: str, runs: int) -> dict:
@@ -137,12 +202,13 @@ def echo_floor(body: bytes, ctype: str, runs: int) -> dict:
 
 
 def spied(url: str, pid: int, body: bytes, ctype: str, model: str, runs: int, rate: int) -> dict:
-    """``post_loop`` against dima-serve with py-spy sampling it: adds samples per stage (ms per request)."""
+    """``post_loop`` against dima-serve with py-spy sampling it: adds CPU ms per request by stage,
+    by thread role, and the innermost frames that take the most."""
     spy = shutil.which("py-spy") or str(Path(sys.executable).with_name("py-spy"))
     with tempfile.TemporaryDirectory() as tmp:
         raw = Path(tmp) / "raw.txt"
-        cmd = [spy, "record", "--pid", str(pid), "--rate", str(rate), "--format", "raw", "--nonblocking",
-               "--output", str(raw)]  # fmt: skip
+        cmd = [spy, "record", "--pid", str(pid), "--rate", str(rate), "--format", "raw", "--threads",
+               "--nonblocking", "--output", str(raw)]  # fmt: skip
         sampler = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
         time.sleep(1.0)  # py-spy attaches
         if sampler.poll() is not None:
@@ -152,11 +218,8 @@ def spied(url: str, pid: int, body: bytes, ctype: str, model: str, runs: int, ra
         finally:
             sampler.send_signal(signal.SIGINT)  # py-spy writes what it has on Ctrl-C
             sampler.wait(30)
-        samples = read_raw(raw.read_text()) if raw.is_file() else Counter()
-    # the warm-up and the attach pause are sampled too, but an idle server gives no samples
-    ms = {stage: n / rate / (runs + 5) * 1e3 for stage, n in samples.items()}
-    ms[UNSEEN] = max(0.0, out["cpu_ms"] - sum(ms.values()))
-    return out | {"stages_ms": ms}
+        sampled = read_raw(raw.read_text()) if raw.is_file() else {}
+    return out | charge(out.pop("thread_cpu_ms"), sampled)
 
 
 def response_floor(model: ServedModel, item, meta: PlanMeta) -> callable:
@@ -200,6 +263,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--runs", type=int, default=200)
     p.add_argument("--threads", type=int, default=2, help="ONNX Runtime threads, alone and in the server")
     p.add_argument("--spy-rate", type=int, default=200, help="py-spy samples a second")
+    p.add_argument("--ort-spin", choices=("true", "false"), default="false",
+                   help="ONNX Runtime's threads busy-wait between runs, alone and in the server")
+    p.add_argument("--decode-threads", type=int, default=2, help="the server's decode pool")
     p.add_argument("--json", type=Path, help="write the figures here too")
     args = p.parse_args(argv)
     if not (args.model_dir / args.model / "planner.onnx").is_file():
@@ -211,12 +277,14 @@ def main(argv: list[str] | None = None) -> int:
     frames = camera_frames()
     body, ctype = floors.multipart_body(frames, meta.model_dump_json(exclude_none=True))
 
-    floor_of, server_decode = measure_floors(ServedModel(args.model_dir / args.model, args.threads), frames,
+    floor_of, server_decode = measure_floors(ServedModel(args.model_dir / args.model, args.threads,
+                                                         spin=args.ort_spin == "true"), frames,
                                              body, ctype, meta, args.runs)  # fmt: skip
     echo = echo_floor(body, ctype, args.runs)
     floor_of["HTTP + framework"] = {"wall_ms": echo["p50_ms"], "cpu_ms": echo["cpu_ms"]}
 
-    proc, url = start_server(args.model_dir, [args.model], args.threads)
+    flags = ("--ort_spin", args.ort_spin, "--decode_threads", str(args.decode_threads))
+    proc, url = start_server(args.model_dir, [args.model], args.threads, flags)
     try:
         served = spied(url, proc.pid, body, ctype, args.model, args.runs, args.spy_rate)
     finally:
@@ -233,10 +301,11 @@ def main(argv: list[str] | None = None) -> int:
 def report(args, floor_of: dict, server_decode: dict, echo: dict, served: dict) -> None:
     stages = served["stages_ms"]
     print(f"{os.cpu_count()} CPUs, {args.model}, ONNX Runtime {args.threads} threads, {args.runs} requests, "
-          f"one client, six 1600x900 JPEGs; py-spy at {args.spy_rate} Hz")  # fmt: skip
+          f"(spin {args.ort_spin}), {args.decode_threads} decode threads, one client, six 1600x900 JPEGs; "
+          f"py-spy at {args.spy_rate} Hz")  # fmt: skip
     print("| stage | server CPU ms/request | floor alone: CPU ms (wall p50 ms) |")
     print("|---|---:|---:|")
-    order = [s for s, _ in RULES] + [OTHER, UNSEEN]
+    order = [s for s, _ in RULES] + [OTHER, NATIVE]
     for stage in order:
         f = floor_of.get(stage)
         alone = "-" if f is None else f"{f['cpu_ms']:.2f} ({f['wall_ms']:.2f})"
@@ -249,6 +318,14 @@ def report(args, floor_of: dict, server_decode: dict, echo: dict, served: dict) 
           f"{echo['p50_ms']:.1f} ms")  # fmt: skip
     print(f"server CPU per request {served['cpu_ms']:.1f} ms = {served['cpu_ms'] / total_floor:.2f}x the sum "
           f"of the floors ({total_floor:.1f} ms)")  # fmt: skip
+    roles = sorted(served["threads_ms"].items(), key=lambda kv: -kv[1])
+    print("\nCPU ms per request by thread: " + ", ".join(f"{k} {v:.1f}" for k, v in roles))
+    print("where the time goes (innermost frames, CPU ms per request):")
+    for t in served["top_frames"]:
+        print(f"  {t['ms']:6.2f}  {t['stage']:<24} {t['frame']}")
+    print("the event loop's own (MainThread):")
+    for t in served["thread_frames"].get("MainThread", []):
+        print(f"  {t['ms']:6.2f}  {t['stage']:<24} {t['frame']}")
     jpeg, ort = floor_of["decode (JPEG)"]["wall_ms"], floor_of["inference (ORT)"]["wall_ms"]
     bar = jpeg + ort + 3.0
     print(f"bar: /plan p50 {served['p50_ms']:.1f} ms <= JPEG floor {jpeg:.1f} + ORT alone {ort:.1f} + 3 = "

@@ -26,6 +26,11 @@ class Settings(BaseSettings):
     )  # fmt: skip
     port: int = Field(8000, ge=0, le=65535, description="bind port (0: any free port)")
     ort_threads: int = Field(2, ge=1, le=64, description="ONNX Runtime intra-op threads per session")
+    ort_spin: bool = Field(
+        False, description="ONNX Runtime's intra-op threads busy-wait for work after each run (its own "
+        "default): a little lower latency alone, but the spin holds the core decoding needs and cost "
+        "a third more CPU per /plan request (python -m service.profile --ort-spin true|false)"
+    )  # fmt: skip
     int8: bool = Field(False, description="serve each model's int8 graph (make quantize-NAME)")
     decode_threads: int = Field(2, ge=1, le=64, description="threads decoding camera frames (one per core)")
     max_batch: int = Field(8, ge=1, le=64, description="largest micro-batch")

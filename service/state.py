@@ -70,7 +70,8 @@ class AppState:
         loop = asyncio.get_running_loop()
         for name in s.models:
             try:
-                model = await loop.run_in_executor(None, load_model, s.model_dir, name, s.ort_threads, s.int8)
+                model = await loop.run_in_executor(None, load_model, s.model_dir, name, s.ort_threads, s.int8,
+                                                   s.ort_spin)  # fmt: skip
                 self.models[name] = model
             except ModelLoadError as err:  # keep serving probes and metrics; never turn ready
                 self.load_errors[name] = str(err)

@@ -10,7 +10,7 @@ from model.world.camera import CAMERAS
 from service import floors
 from service.bench import camera_frames
 from service.decode import Opened
-from service.profile import OTHER, UNSEEN, main, read_raw, stage_of
+from service.profile import NATIVE, OTHER, charge, main, read_raw, stage_of
 
 ORT = "run (onnxruntime/capi/onnxruntime_inference_collection.py:266)"
 POOL = "_worker (concurrent/futures/thread.py:83);run (concurrent/futures/thread.py:58)"
@@ -19,7 +19,7 @@ POOL = "_worker (concurrent/futures/thread.py:83);run (concurrent/futures/thread
 def test_a_stack_is_charged_to_its_innermost_stage():
     assert stage_of(f"{POOL};_run_batch (service/batcher.py:160);run_feed (service/models.py:120);{ORT}"
                     .split(";")) == "inference (ORT)"  # fmt: skip
-    decode = f"{POOL};_timed_decode (service/planning.py:99);decode_frames (service/planning.py:83)"
+    decode = f"{POOL};_timed (service/planning.py:120);decode_opened (service/planning.py:93)"
     assert stage_of(f"{decode};decode (service/decode.py:80)".split(";")) == "decode (JPEG)"
     resize = f"{decode};decode (service/decode.py:88);resize (PIL/Image.py:2300)"
     assert stage_of(resize.split(";")) == "resize"
@@ -30,9 +30,26 @@ def test_a_stack_is_charged_to_its_innermost_stage():
     assert stage_of(["<module> (somewhere_else.py:1)"]) == OTHER
 
 
-def test_raw_samples_are_summed_per_stage():
-    raw = f"{POOL};{ORT} 7\n{POOL};decode (service/decode.py:80) 3\nnot a stack line\n{POOL};{ORT} 2\n"
-    assert read_raw(raw) == {"inference (ORT)": 9, "decode (JPEG)": 3}
+def test_raw_samples_are_summed_per_thread_and_stage():
+    raw = (f"thread (11): decode_0;{POOL};decode (service/decode.py:80) 3\n"
+           f"thread (12): inference_0;{POOL};{ORT} 7\nnot a stack line\n"
+           f"thread (12): inference_0;{POOL};{ORT} 2\nthread (11): decode_0;{POOL} 1\n")  # fmt: skip
+    threads = read_raw(raw)
+    assert set(threads) == {11, 12} and threads[11].name == "decode_0"
+    assert threads[12].stages == {"inference (ORT)": 9}
+    assert threads[11].stages == {"decode (JPEG)": 3, OTHER: 1}
+    assert threads[12].leaves["inference (ORT)", ORT] == 9
+
+
+def test_each_threads_cpu_is_split_by_its_samples_and_unsampled_threads_are_native():
+    decode = "decode (service/decode.py:80)"
+    threads = read_raw(f"thread (11): decode_0;{POOL};{decode} 3\nthread (11): decode_0;{POOL} 1\n"
+                       f"thread (12): inference_0;{POOL};{ORT} 9\n")  # fmt: skip
+    got = charge({11: 8.0, 12: 5.0, 13: 4.0}, threads)  # 13: a thread with no Python frames
+    assert got["stages_ms"] == {"decode (JPEG)": 6.0, OTHER: 2.0, "inference (ORT)": 5.0, NATIVE: 4.0}
+    assert got["threads_ms"] == {"decode": 8.0, "inference": 5.0, NATIVE: 4.0}
+    assert got["top_frames"][0] == {"stage": "decode (JPEG)", "frame": decode, "ms": 6.0}
+    assert got["thread_frames"]["inference"][0]["ms"] == 5.0
 
 
 def test_the_multipart_floor_parses_the_body_the_client_sends():
@@ -85,10 +102,14 @@ def test_profile_runs_against_a_real_server_sampled_by_py_spy(model_repo, tmp_pa
     served, stages = got["served"], got["served"]["stages_ms"]
     assert served["cpu_ms"] > 0 and served["p50_ms"] > 0 and served["server_ms"]["inference_ms"] > 0
     assert stages["decode (JPEG)"] > 0  # six 1600x900 JPEGs: the sampler cannot miss them
-    sampled = sum(v for k, v in stages.items() if k != UNSEEN)
-    assert stages[UNSEEN] == max(0.0, served["cpu_ms"] - sampled)
+    # every thread's CPU is charged somewhere: the stages add up to the threads, and both to the
+    # process's CPU (threads that ended mid-run aside, which a warm server has none of)
+    assert abs(sum(stages.values()) - sum(served["threads_ms"].values())) < 1e-6
+    assert abs(sum(stages.values()) - served["cpu_ms"]) <= 0.1 * served["cpu_ms"] + 1.0
+    assert "MainThread" in served["threads_ms"] and served["thread_frames"]["MainThread"]
     assert all(f["cpu_ms"] > 0 and f["wall_ms"] > 0 for f in got["floors"].values())
     assert got["echo"]["p50_ms"] > 0
+    assert served["top_frames"] and all(t["stage"] in stages for t in served["top_frames"])
     printed = capsys.readouterr().out
     assert "| decode (JPEG) |" in printed and "bar: /plan p50" in printed
 
