@@ -2,9 +2,11 @@
 run against a real dima-serve sampled by a real py-spy (figures printed only, never timed asserts)."""
 
 import json
+import time
 
 import httpx
 import numpy as np
+import pytest
 
 from model.world.camera import CAMERAS
 from service import floors
@@ -85,8 +87,6 @@ def test_the_echo_app_answers_under_uvicorn():
                 r = httpx.post(f"http://127.0.0.1:{port}/", content=b"x" * 1_000_000, timeout=5)
                 break
             except httpx.TransportError:
-                import time
-
                 time.sleep(0.05)
         assert r.status_code == 200 and r.content == floors.ECHO_BODY
     finally:
@@ -94,7 +94,29 @@ def test_the_echo_app_answers_under_uvicorn():
         thread.join(10)
 
 
+def py_spy_attaches() -> str | None:
+    """None if py-spy can read a process here, else why not (it needs ptrace: a container without
+    CAP_SYS_PTRACE, or kernel.yama.ptrace_scope 3, refuses it)."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    spy = Path(sys.executable).with_name("py-spy")
+    child = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
+    try:
+        time.sleep(0.5)
+        cmd = [str(spy), "dump", "--pid", str(child.pid)]
+        r = subprocess.run(cmd, capture_output=True, text=True, timeout=30)
+        return None if r.returncode == 0 else (r.stderr or r.stdout).strip()[-300:]
+    finally:
+        child.kill()
+        child.wait()
+
+
 def test_profile_runs_against_a_real_server_sampled_by_py_spy(model_repo, tmp_path, capsys):
+    why = py_spy_attaches()
+    if why is not None:  # the host forbids ptrace: nothing here can sample a process from outside
+        pytest.skip(f"py-spy cannot attach on this host: {why}")
     out = tmp_path / "profile.json"
     assert main(["--model_dir", str(model_repo), "--model", "tiny", "--runs", "20", "--threads", "1",
                  "--json", str(out)]) == 0  # fmt: skip
