@@ -135,3 +135,35 @@ def test_a_jpeg_header_past_the_bounds_is_refused_before_decoding():
     data[sof + 5 : sof + 9] = struct.pack(">HH", 9000, 9000)
     with pytest.raises(FrameError, match="out of bounds"):
         decode_frame(bytes(data), (96, 160))
+
+
+def test_the_pool_split_decodes_what_one_thread_does_and_names_a_bad_camera(scene_jpegs):
+    """decode_in_pool splits the six cameras over the decode threads: the same images as one
+    thread decoding them in order, and a corrupt frame in the second thread's share still gets
+    422 naming its camera."""
+    import asyncio
+    import time
+    from concurrent.futures import ThreadPoolExecutor
+    from types import SimpleNamespace
+
+    from model.world.camera import CAMERAS
+    from service.planning import decode_frames, decode_in_pool
+    from service.schemas import PlanMeta
+    from service.settings import Settings
+    from service.state import ApiError
+
+    model = SimpleNamespace(image_size=(96, 160))  # all open_frames and the decoders read of a model
+    meta = PlanMeta(command="left")
+    with ThreadPoolExecutor(2) as pool:
+        state = SimpleNamespace(settings=Settings(decode_threads=2), decoding=pool, decode_rate=DecodeRate())
+        split = decode_in_pool(state, model, meta, scene_jpegs[0], time.perf_counter())
+        images, ego2img, work_s = asyncio.run(split)
+        ref_images, ref_e2i = decode_frames(model, scene_jpegs[0], meta)
+        np.testing.assert_array_equal(images, ref_images)
+        np.testing.assert_array_equal(ego2img, ref_e2i)
+        assert images.shape == (6, 96, 160, 3) and work_s > 0
+        broken = dict(scene_jpegs[0])
+        broken[CAMERAS[1]] = broken[CAMERAS[1]][:200]  # camera 1: the second thread's share
+        with pytest.raises(ApiError) as err:
+            asyncio.run(decode_in_pool(state, model, meta, broken, time.perf_counter()))
+        assert err.value.status == 422 and CAMERAS[1] in err.value.message
