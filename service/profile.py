@@ -1,16 +1,18 @@
 """Where one ``/plan`` request's CPU goes: ``python -m service.profile [--model_dir artifacts]
-[--model tiny] [--runs 200] [--threads 2] [--spy-rate 200] [--json out.json]``.
+[--model tiny] [--runs 200] [--threads 2] [--ort-spin false] [--decode-threads 2] [--spy-rate 200]
+[--json out.json]``.
 
 Three measurements, one after the other (on two cores they would skew each other):
 1. each stage's floor alone, in this process (``service.floors``): wall p50 and CPU per call;
 2. a bare ASGI echo of the same body under uvicorn: the HTTP floor, client p50 and server CPU;
 3. a real ``dima-serve`` answering the same ``/plan`` body from one sequential client, sampled by
-   ``py-spy`` (a sampling profiler that reads the process from outside, so the server runs
-   unmodified): each sampled stack is charged to the innermost stage it is in, and the server's
-   CPU per request is read from ``/proc``. What the sampler cannot see (native threads: ONNX
-   Runtime's pool) is that total less what it sampled.
-The table sets each stage's CPU in the server beside its floor; the lines below it check the
-issue's latency bars against the floors of the same run.
+   ``py-spy --threads`` (a sampling profiler that reads the process from outside, so the server
+   runs unmodified). Each thread's CPU over the run is read exactly from ``/proc`` and split over
+   the stages in proportion to that thread's samples (a sample is charged to the innermost stage
+   its stack is in); a thread the sampler never sees has no Python frames: ONNX Runtime's pool.
+The table sets each stage's CPU in the server beside its floor, then the CPU by thread and the
+frames that take the most; the last lines check issue 19's latency bars against the floors of the
+same run. py-spy needs ptrace (the server's user, or CAP_SYS_PTRACE in a container).
 """
 
 from __future__ import annotations
