@@ -8,7 +8,7 @@ STAMP  := $(VENV)/.installed-$(subst $(comma),-,$(EXTRAS))
 NUSC_STAMP := $(VENV)/.installed-nuscenes
 
 .PHONY: install test lint serve data preview bench-world train-tiny train-base train-ad_mlp \
-        ship-ad_mlp results latency bench-service loadtest fuzz clean train-mllm ship-mllm train-dima-tiny train-control-tiny bench-mllm smollm2 export-mllm bench-ask loadtest-ask  # ship-% is a pattern rule: make skips those for .PHONY names
+        ship-ad_mlp results latency bench-service profile-service loadtest fuzz clean train-mllm ship-mllm train-dima-tiny train-control-tiny bench-mllm smollm2 export-mllm bench-ask loadtest-ask  # ship-% is a pattern rule: make skips those for .PHONY names
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -140,6 +140,11 @@ latency: $(STAMP)
 # /plan over HTTP against ONNX Runtime alone, model-size PNGs and camera-size JPEGs
 bench-service: $(STAMP)
 	$(PY) -m service.bench --model_dir artifacts --models tiny base
+
+# one /plan request's CPU by stage (py-spy on a real server) beside each stage's floor alone
+profile-service: $(STAMP)
+	$(PY) -m service.profile --model_dir artifacts --model tiny
+	$(PY) -m service.profile --model_dir artifacts --model base --runs 100
 
 # issue 5: Tiny vs Base under load (Locust closed-loop sweep + open-loop constant rate)
 loadtest: $(STAMP)
