@@ -241,8 +241,9 @@ def response_floor(model: ServedModel, item, meta: PlanMeta) -> callable:
 
 
 def measure_floors(model: ServedModel, frames: dict[str, bytes], body: bytes, ctype: str, meta: PlanMeta,
-                   runs: int) -> tuple[dict, dict]:  # fmt: skip
-    """The floors by stage, and the server's own decode path alone (header checks, decode, resize)."""
+                   runs: int) -> tuple[dict, dict, float]:  # fmt: skip
+    """The floors by stage, the server's own decode path alone (header checks, decode, resize),
+    and ORT's p50 ms in the server's rhythm (``ort_in_rhythm``)."""
     size, jpegs = model.image_size, [frames[c] for c in CAMERAS]
     item = decoded(model, frames, meta)
     feed = model.feed([item])
@@ -255,7 +256,25 @@ def measure_floors(model: ServedModel, frames: dict[str, bytes], body: bytes, ct
         "inference (ORT)": floor(lambda: model.session.run(None, feed), runs),
         "response (build, JSON)": floor(response_floor(model, item, meta), runs),
     }
-    return floor_of, floor(lambda: floors.server_decode(jpegs, size), runs)
+    server_decode = floor(lambda: floors.server_decode(jpegs, size), runs)
+    return floor_of, server_decode, ort_in_rhythm(model, feed, jpegs, runs)
+
+
+def ort_in_rhythm(model: ServedModel, feed: dict, jpegs: list[bytes], runs: int) -> float:
+    """p50 ms of ``session.run`` in the server's rhythm: each run in its own thread right after
+    the six cameras were decoded in another, as one sequential client makes the server do. Set
+    beside ORT alone (back to back), it shows what an idle gap costs the intra-op pool."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    times = []
+    with ThreadPoolExecutor(1) as decode, ThreadPoolExecutor(1) as infer:
+        for i in range(runs + 3):
+            decode.submit(floors.server_decode, jpegs, model.image_size).result()
+            t = time.perf_counter()
+            infer.submit(model.session.run, None, feed).result()
+            if i >= 3:
+                times.append(time.perf_counter() - t)
+    return float(np.median(times) * 1e3)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -279,7 +298,7 @@ def main(argv: list[str] | None = None) -> int:
     frames = camera_frames()
     body, ctype = floors.multipart_body(frames, meta.model_dump_json(exclude_none=True))
 
-    floor_of, server_decode = measure_floors(ServedModel(args.model_dir / args.model, args.threads,
+    floor_of, server_decode, rhythm_ms = measure_floors(ServedModel(args.model_dir / args.model, args.threads,
                                                          spin=args.ort_spin == "true"), frames,
                                              body, ctype, meta, args.runs)  # fmt: skip
     echo = echo_floor(body, ctype, args.runs)
@@ -292,15 +311,16 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         proc.terminate()
         proc.wait(10)
-    report(args, floor_of, server_decode, echo, served)
+    report(args, floor_of, server_decode, rhythm_ms, echo, served)
     if args.json:
         args.json.write_text(json.dumps({"model": args.model, "threads": args.threads, "runs": args.runs,
-                                         "floors": floor_of, "server_decode": server_decode, "echo": echo,
+                                         "floors": floor_of, "server_decode": server_decode,
+                                         "ort_in_rhythm_ms": rhythm_ms, "echo": echo,
                                          "served": served}, indent=1))  # fmt: skip
     return 0
 
 
-def report(args, floor_of: dict, server_decode: dict, echo: dict, served: dict) -> None:
+def report(args, floor_of: dict, server_decode: dict, rhythm_ms: float, echo: dict, served: dict) -> None:
     stages = served["stages_ms"]
     print(f"{os.cpu_count()} CPUs, {args.model}, ONNX Runtime {args.threads} threads, {args.runs} requests, "
           f"(spin {args.ort_spin}), {args.decode_threads} decode threads, one client, six 1600x900 JPEGs; "
@@ -334,6 +354,8 @@ def report(args, floor_of: dict, server_decode: dict, echo: dict, served: dict) 
           f"{bar:.1f} ms: {'met' if served['p50_ms'] <= bar else 'missed'}")  # fmt: skip
     print(f"bar: in-server inference {s['inference_ms']:.1f} ms within 10% of ORT alone {ort:.1f} ms: "
           f"{s['inference_ms'] / ort:.2f}x, {'met' if s['inference_ms'] <= 1.1 * ort else 'missed'}")
+    print(f"ORT in the server's rhythm (each run right after a decode, in its own thread, no HTTP): "
+          f"{rhythm_ms:.1f} ms, {rhythm_ms / ort:.2f}x ORT alone back to back")  # fmt: skip
     print(f"server decode alone {server_decode['wall_ms']:.1f} ms vs its JPEG floor {jpeg:.1f} ms; in the "
           f"server {s['decode_ms']:.1f} ms")  # fmt: skip
 

@@ -130,7 +130,7 @@ def test_profile_runs_against_a_real_server_sampled_by_py_spy(model_repo, tmp_pa
     assert abs(sum(stages.values()) - served["cpu_ms"]) <= 0.1 * served["cpu_ms"] + 1.0
     assert "MainThread" in served["threads_ms"] and served["thread_frames"]["MainThread"]
     assert all(f["cpu_ms"] > 0 and f["wall_ms"] > 0 for f in got["floors"].values())
-    assert got["echo"]["p50_ms"] > 0
+    assert got["echo"]["p50_ms"] > 0 and got["ort_in_rhythm_ms"] > 0
     assert served["top_frames"] and all(t["stage"] in stages for t in served["top_frames"])
     printed = capsys.readouterr().out
     assert "| decode (JPEG) |" in printed and "bar: /plan p50" in printed
