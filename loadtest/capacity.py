@@ -46,7 +46,7 @@ import httpx
 from tqdm import tqdm
 
 from loadtest.frames import Bodies, camera_frames, load_keyframes
-from loadtest.observe import Samples, _total, rusage, scrape, wait_idle
+from loadtest.observe import Samples, rusage, scrape, summed, wait_idle
 from loadtest.openloop import run_open_loop
 from loadtest.server import served_settings
 from loadtest.stats import summarize
@@ -169,7 +169,7 @@ def pin(cpus: set[int] | None) -> str:
 
 def server_cpu(samples: Samples) -> float | None:
     """The server's CPU seconds so far, None if it does not export them (an older server)."""
-    return _total(samples, SERVER_CPU) if any(n == SERVER_CPU for n, _ in samples) else None
+    return summed(samples, SERVER_CPU) if any(n == SERVER_CPU for n, _ in samples) else None
 
 
 def warm_up(url: str, model: str, bodies: Bodies, n: int) -> float:

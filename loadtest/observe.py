@@ -30,7 +30,7 @@ def scrape(url: str) -> Samples:
     }
 
 
-def _total(samples: Samples, name: str, **labels: str) -> float:
+def summed(samples: Samples, name: str, **labels: str) -> float:
     return sum(
         v
         for (n, ls), v in samples.items()
@@ -42,7 +42,7 @@ def breakdown(before: Samples, after: Samples, model: str) -> dict:
     """The server's view of one run of ``model``: means in ms, batch size, counts by status code."""
 
     def delta(name: str, **labels: str) -> float:
-        return _total(after, name, **labels) - _total(before, name, **labels)
+        return summed(after, name, **labels) - summed(before, name, **labels)
 
     def mean_ms(hist: str, **labels: str) -> float | None:
         n = delta(f"{hist}_count", model=model, **labels)
@@ -78,7 +78,7 @@ def wait_idle(url: str, timeout_s: float = 15.0) -> bool:
     """Wait until the server has no /plan in flight, so one run's stragglers never land in the next."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
-        if _total(scrape(url), "dima_requests_in_flight", endpoint="/plan") == 0:
+        if summed(scrape(url), "dima_requests_in_flight", endpoint="/plan") == 0:
             return True
         time.sleep(0.1)
     return False

@@ -41,14 +41,15 @@ class Opened:
     """A frame whose header is read and checked, not yet decoded."""
 
     def __init__(self, data: bytes):
-        self.kind, self.data, self.img = sniff(data), data, None
+        self.kind, self.data = sniff(data), data
+        self.img: Image.Image | None = None  # opened by PIL: a PNG, or a JPEG libjpeg-turbo won't convert
+        space = None
         if self.kind == "JPEG":
             try:
                 h, w, space, _ = simplejpeg.decode_jpeg_header(data)
             except ValueError as err:
                 raise FrameError(f"corrupt JPEG image: {err}") from None
-            self.turbo = space in _TURBO_SPACES
-        if self.kind != "JPEG" or not self.turbo:
+        if space not in _TURBO_SPACES:
             h, w = self._open_pil()
         if not (0 < w <= MAX_SIDE and 0 < h <= MAX_SIDE and w * h <= MAX_PIXELS):
             raise FrameError(_too_big(w, h))

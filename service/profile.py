@@ -28,6 +28,7 @@ import sys
 import tempfile
 import time
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -148,11 +149,11 @@ def charge(cpu_ms: dict[int, float], sampled: dict[int, Sampled]) -> dict:
             "thread_frames": {role: top(c, 6) for role, c in by_role.items()}}  # fmt: skip
 
 
-def floor(fn, runs: int) -> dict:
+def floor(fn, runs: int, warmup: int = 3) -> dict:
     """Wall p50 (ms) and CPU per call (ms, every thread of this process) of ``fn``."""
     c = time.process_time()
-    times = floors.timed(fn, runs)
-    cpu = (time.process_time() - c) / (runs + 3)
+    times = floors.timed(fn, runs, warmup)
+    cpu = (time.process_time() - c) / (runs + warmup)  # the CPU clock saw the warm-up calls too
     return {"wall_ms": float(np.median(times) * 1e3), "cpu_ms": cpu * 1e3}
 
 
@@ -224,7 +225,7 @@ def spied(url: str, pid: int, body: bytes, ctype: str, model: str, runs: int, ra
     return out | charge(out.pop("thread_cpu_ms"), sampled)
 
 
-def response_floor(model: ServedModel, item, meta: PlanMeta) -> callable:
+def response_floor(model: ServedModel, item, meta: PlanMeta) -> Callable[[], bytes]:
     out = model.run([item])[0]
     times = model.waypoint_times
 
