@@ -18,19 +18,11 @@ from shapely.geometry import MultiPolygon, Polygon
 
 from model.nuscenes.frames import EgoFrame
 from model.world.classes import BOUNDARY, DIVIDER, PED_CROSSING
-from model.world.labels import MAP_POINTS, MAX_MAP, RANGE_X, RANGE_Y, in_range, resample
+from model.world.labels import MAP_POINTS, MAX_MAP, RANGE_X, RANGE_Y, densify, in_range, resample
 
 DIVIDER_LAYERS = ("road_divider", "lane_divider")
 BOUNDARY_LAYERS = ("road_segment", "lane")
 REACH = float(np.hypot(RANGE_X, RANGE_Y)) + 1.0  # m, a geometry farther than this from the ego is out
-
-
-def densify(points: np.ndarray, step: float = 0.25) -> np.ndarray:
-    """Points every ``step`` m along a polyline [K, 2] from its first point (the world's spacing)."""
-    seg = np.linalg.norm(np.diff(points, axis=0), axis=1)
-    s = np.concatenate([[0.0], np.cumsum(seg)])
-    u = np.arange(0.0, s[-1] + step, step).clip(max=s[-1])
-    return np.stack([np.interp(u, s, points[:, 0]), np.interp(u, s, points[:, 1])], axis=1)
 
 
 def clip_to_range(points: np.ndarray) -> list[np.ndarray]:

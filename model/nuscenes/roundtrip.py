@@ -5,8 +5,8 @@
 pairs each world keyframe with its converted sample (export sample HISTORY + k is world frame k)
 and reports the largest differences, against issue 18's bars. Boundaries are compared with the
 other side's geometry, not piece for piece: VAD's boundary (the outline of the union of road
-polygons) is cut into pieces elsewhere than the world's kerbs, and a kerb of the world, sampled
-each metre, stops up to a metre short of a corner that the outline turns.
+polygons) is cut into pieces elsewhere than the world's kerbs, which meet at each corner that the
+outline turns, so each side's points are measured against the other's lines, both ways.
 """
 
 from __future__ import annotations
@@ -53,7 +53,6 @@ class RoundTrip:
     boundary_on_outline: float = 0.0  # world boundary points to the converter's outline
     boundary_on_kerbs: float = 0.0  # converted boundary points to the world's kerbs
     boundary_off_share: float = 0.0  # share of converted boundary points > 5e-2 m off the kerbs
-    boundary_off_to_kerb_end: float = 0.0  # how far such a point is from a world kerb's end
     mismatches: list[str] = field(default_factory=list)  # counts, classes or commands that differ
 
     def passes(self) -> bool:
@@ -62,7 +61,7 @@ class RoundTrip:
             self.agent_boxes < BARS["agent_boxes"],
             self.map_points < BARS["map_points"],
             self.boundary_on_outline < BARS["map_points"],
-            self.boundary_off_to_kerb_end < 1.0,  # the world's 1 m kerb sampling at corners
+            self.boundary_on_kerbs < BARS["map_points"],
         )
         return not self.mismatches and all(within)
 
@@ -128,11 +127,6 @@ def measure(world: str | Path, dataroot: str | Path, converted: str | Path, spli
         if len(pb) and world_kerbs:
             d = segment_distance(pb, world_kerbs)
             out.boundary_on_kerbs = max(out.boundary_on_kerbs, float(d.max()))
-            ends = np.concatenate([k[[0, -1]] for k in world_kerbs])
-            for p in pb[d >= BARS["map_points"]]:
-                out.boundary_off_to_kerb_end = max(
-                    out.boundary_off_to_kerb_end, float(np.hypot(*(ends - p).T).min())
-                )
             off, seen = off + int((d >= BARS["map_points"]).sum()), seen + len(pb)
     out.boundary_off_share = off / max(seen, 1)
     return out

@@ -31,11 +31,17 @@ def resample(points: np.ndarray, n: int = MAP_POINTS) -> np.ndarray:
     return np.stack([np.interp(u, s, points[:, 0]), np.interp(u, s, points[:, 1])], axis=1)
 
 
-def _densify(points: np.ndarray, step: float = 0.25) -> np.ndarray:
+def densify(points: np.ndarray, step: float = 0.25) -> np.ndarray:
+    """A polyline [K, 2] with points at most ``step`` m apart along each segment -> [M, 2].
+
+    Every vertex is kept, so a piece clipped from it and resampled stays on the polyline: points
+    spaced evenly over the whole length would cut each corner by up to ``step`` / 2."""
     seg = np.linalg.norm(np.diff(points, axis=0), axis=1)
-    s = np.concatenate([[0.0], np.cumsum(seg)])
-    u = np.arange(0.0, s[-1] + step, step).clip(max=s[-1])
-    return np.stack([np.interp(u, s, points[:, 0]), np.interp(u, s, points[:, 1])], axis=1)
+    counts = np.maximum(np.ceil(seg / step - 1e-6), 1).astype(int)  # a 1.0000000001 m step is one metre
+    parts = [points[:1]]
+    for a, b, n in zip(points[:-1], points[1:], counts, strict=True):
+        parts.append(a + np.arange(1, n + 1)[:, None] / n * (b - a))
+    return np.concatenate(parts)
 
 
 class SceneLabeller:
@@ -146,7 +152,7 @@ class SceneLabeller:
             # only elements entirely far away are skipped before densifying
             if not in_range(pts).any() and not (np.abs(pts).max(0) < 80).all():
                 continue
-            pts = _densify(pts)
+            pts = densify(pts)
             inside = in_range(pts)
             edges = np.flatnonzero(np.diff(np.concatenate([[0], inside.astype(np.int8), [0]])))
             for a, b in zip(edges[::2], edges[1::2], strict=True):

@@ -215,6 +215,27 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
     return list(zip(edges[::2], edges[1::2], strict=True))
 
 
+def _inside_others(pts: np.ndarray, others: list[Road], margin: float) -> np.ndarray:
+    """Whether each world point [N, 2] lies on any of the other roads: bool [N]."""
+    inside = np.zeros(len(pts), dtype=bool)
+    for other in others:
+        inside |= other.on_road(*other.local(pts), margin=margin)
+    return inside
+
+
+def _edge_entry(road: Road, t_edge: float, others: list[Road], s_out: float, s_in: float) -> np.ndarray:
+    """Where the edge at ``t_edge`` enters another road between s_out (off every other road) and
+    s_in (on one): world point [1, 2], by bisection to well under a millimetre."""
+    at = lambda s: road.world(np.array([s]), np.array([t_edge]))  # noqa: E731
+    for _ in range(40):
+        mid = (s_out + s_in) / 2
+        if _inside_others(at(mid), others, margin=0.0)[0]:
+            s_in = mid
+        else:
+            s_out = mid
+    return at(s_out)
+
+
 def map_elements(road_map: RoadMap, step: float = 1.0) -> list[Polyline]:
     """The map labels in the world frame: painted dividers, crossing outlines and kerbs.
 
@@ -230,15 +251,26 @@ def map_elements(road_map: RoadMap, step: float = 1.0) -> list[Polyline]:
             for a, b in _runs(~quiet):
                 if b - a >= 2:
                     out.append(Polyline(DIVIDER, road.world(s[a:b], np.full(b - a, t0))))
+        # a kerb is sampled at the step and at the road's end, and each piece runs on to the exact
+        # point where its edge enters another road, so that a junction's kerbs meet at the corner
+        sk = s if road.length - s[-1] <= 1e-6 else np.append(s, road.length)
         for t_edge in (road.t_right, road.t_left):
-            pts = road.world(s, np.full(len(s), t_edge))
-            inside = np.zeros(len(s), dtype=bool)
-            for other in others:
-                so, to = other.local(pts)
-                inside |= other.on_road(so, to, margin=-0.05)
+            pts = road.world(sk, np.full(len(sk), t_edge))
+            inside = _inside_others(pts, others, margin=-0.05)
+            on_other = _inside_others(pts, others, margin=0.0)
             for a, b in _runs(~inside):
-                if b - a >= 2:
-                    out.append(Polyline(BOUNDARY, pts[a:b]))
+                while a < b and on_other[a]:  # a sample on another road's very edge is no kerb
+                    a += 1
+                while b > a and on_other[b - 1]:
+                    b -= 1
+                if b - a < 2:
+                    continue
+                piece = [pts[a:b]]
+                if a > 0:
+                    piece.insert(0, _edge_entry(road, t_edge, others, sk[a], sk[a - 1]))
+                if b < len(sk):
+                    piece.append(_edge_entry(road, t_edge, others, sk[b - 1], sk[b]))
+                out.append(Polyline(BOUNDARY, np.vstack(piece)))
         for s_cap, closed in ((0.0, road.closed_start), (road.length, road.closed_end)):
             if closed:
                 t = np.linspace(road.t_right, road.t_left, 12)

@@ -94,3 +94,36 @@ def test_layout_routes_stay_on_the_road(kind):
     for el in map_elements(lay.road_map):
         if el.cls == 2:
             assert not lay.road_map.drivable(el.points, margin=-0.3).any()
+
+
+def _on_edge(road, point: np.ndarray) -> bool:
+    """A world point [2] on the outline of the road's surface, to a micrometre."""
+    s, t = road.local(point[None])
+    return bool(road.on_road(s, t, margin=1e-6)[0] and not road.on_road(s, t, margin=-1e-6)[0])
+
+
+@pytest.mark.parametrize("kind", LAYOUTS)
+def test_kerbs_end_at_a_road_end_or_on_the_next_road_edge(kind):
+    """A kerb stops where its edge enters another road, exactly, so a junction's kerbs meet at
+    the corner (the outline of the roads' union, VAD's boundary, turns there too)."""
+    road_map = build_layout(kind, np.random.default_rng(3)).road_map
+    for el in map_elements(road_map):
+        for end in el.points[[0, -1]] if el.cls == 2 else []:
+            holders = [r for r in road_map.roads if _on_edge(r, end)]
+            at_road_end = any(
+                min(abs(s := float(r.local(end[None])[0][0])), abs(s - r.length)) < 1e-6 for r in holders
+            )
+            assert len(holders) >= 2 or at_road_end, (kind, end)
+
+
+def test_densify_keeps_corners_so_resampled_points_stay_on_the_line():
+    from model.world.labels import densify, resample
+
+    line = np.array([[0.0, 0.0], [3.1, 0.0], [3.1, 2.05]])  # an L with a corner between samples
+    dense = densify(line)
+    assert (np.linalg.norm(np.diff(dense, axis=0), axis=1) <= 0.25 + 1e-12).all()
+    assert any(np.allclose(p, [3.1, 0.0]) for p in dense)
+    on_a_leg = [min(abs(y), abs(x - 3.1)) for x, y in resample(dense, 7)]
+    assert max(on_a_leg) < 1e-12
+    # a metre that floating point makes 1.0000000000001 m is still four steps, as on the other side
+    assert len(densify(np.array([[0.0, 0.0], [1.0 + 1e-13, 0.0]]))) == 5

@@ -87,13 +87,12 @@ def test_round_trip_gives_the_worlds_labels(world, converted_val):
 def test_boundaries_follow_the_same_kerbs(world, converted_val, val_root, capsys):
     """The boundary is VAD's: the outline of the union of road polygons, cut into pieces at other
     places than the world's kerb pieces, so points are compared with the other side's geometry.
-    Every world boundary point lies on the converter's outline; every converted point lies on the
-    world's kerbs, except where the world's kerbs, sampled each metre, stop short of a corner."""
+    Every world boundary point lies on the converter's outline and every converted point on the
+    world's kerbs, corners included: a kerb runs on to where its edge enters the next road."""
     rt = measure(world, val_root, converted_val)
     assert rt.samples == 30 and not rt.mismatches
-    assert rt.boundary_on_outline < 5e-2
-    assert 0 < rt.boundary_off_to_kerb_end < 1.0  # the junction and the dead end have such corners
-    assert rt.boundary_off_share < 0.02  # a few corner points, not whole kerbs
+    assert rt.boundary_on_outline < 1e-3 and rt.boundary_on_kerbs < 1e-3
+    assert rt.boundary_off_share == 0
     assert rt.map_points < 5e-2 and rt.agent_boxes < 1e-2 and rt.ego_future < 1e-3 and rt.passes()
     args = ["roundtrip", "--world", str(world), "--dataroot", str(val_root),
             "--converted", str(converted_val)]  # fmt: skip
