@@ -28,7 +28,7 @@ from tqdm import tqdm
 
 from loadtest import ask, capacity, cli, fleet, fuzz, overload, report, soak
 from loadtest.closedloop import run_locust
-from loadtest.frames import Bodies, camera_frames, load_keyframes, model_frames
+from loadtest.frames import Bodies, chosen_frames, load_keyframes, model_frames
 from loadtest.observe import CpuMeter, breakdown, machine, scrape, wait_idle
 from loadtest.openloop import run_open_loop
 from loadtest.server import launch, served_settings
@@ -183,6 +183,8 @@ def _bench_model(args, url: str, pid: int | None, name: str, folder, samples: di
 
 def _frames_desc(args, folder, bodies_bytes: int) -> str:
     kind = "camera JPEGs" if args.frames == "camera" else "model-size PNGs"
+    if args.frames_dir is not None:
+        return f"{args.frames} ({kind}, ~{bodies_bytes / 1e6:.2f} MB per request), from {args.frames_dir}"
     return (
         f"{args.frames} ({kind}, ~{bodies_bytes / 1e6:.2f} MB per request), {args.split} scene {args.scene}, "
         f"from camera renders at {args.frame_size[0]}x{args.frame_size[1]}, cached in {folder}"
@@ -202,12 +204,10 @@ def _ask_runs(args, url: str, cameras, command: str) -> tuple:
 
 def compare(args, argv: list[str]) -> int:
     _check_models(args)
-    print(
-        f"frames: {args.split} scene {args.scene} at {args.frame_size[0]}x{args.frame_size[1]} "
-        "(rendered once, then cached)",
-        flush=True,
-    )
-    cameras = camera_frames(args.split, args.scene, args.frame_size)
+    if args.frames_dir is None:
+        print(f"frames: {args.split} scene {args.scene} at {args.frame_size[0]}x{args.frame_size[1]} "
+              "(rendered once, then cached)", flush=True)  # fmt: skip
+    cameras = chosen_frames(args, args.split, args.scene)
     levels = len(args.users) * (args.duration + 2) + args.open_duration + 2
     print(
         f"plan: {len(args.models)} model(s) x ({len(args.users)} closed-loop levels x {args.duration:g} s + "

@@ -18,7 +18,7 @@ from pathlib import Path
 import httpx
 import numpy as np
 
-from loadtest.frames import Bodies, camera_frames, load_keyframes
+from loadtest.frames import Bodies, add_frames_args, chosen_frames, load_keyframes
 from loadtest.openloop import NO_CONNECTION, open_loop, schedule
 from loadtest.server import launch
 from loadtest.stats import summarize
@@ -31,7 +31,7 @@ QUESTIONS = (
 
 
 def add_parser(sub) -> None:
-    from loadtest.cli import duration, frame_size  # the CLI's own parsers; cli imports this module
+    from loadtest.cli import duration  # the CLI's own parsers; cli imports this module
 
     s = sub.add_parser("ask", help="/ask's time to first token and tokens/s, and what it costs /plan",
                        description=__doc__)  # fmt: skip
@@ -44,8 +44,7 @@ def add_parser(sub) -> None:
     s.add_argument("--model-dir", type=Path, default=Path("artifacts"))
     s.add_argument("--ask-model", default="mllm_tiny", help="the MLLM's folder under --model-dir")
     s.add_argument("--out", type=Path, default=Path("runs/ask"))
-    s.add_argument("--frame-size", type=frame_size, default=(900, 1600), help="camera frames HxW")
-    s.add_argument("--frames-root", type=Path, help="frame cache folder (default: the user's cache)")
+    add_frames_args(s)
 
 
 def ask_body(bodies: Bodies, i: int, tokens: int) -> bytes:
@@ -230,7 +229,7 @@ def main(args) -> int:
     if why := check(args):
         print(f"python -m loadtest ask: {why}", file=sys.stderr)
         return 2
-    bodies = Bodies(load_keyframes(camera_frames("val", 0, args.frame_size, root=args.frames_root)))
+    bodies = Bodies(load_keyframes(chosen_frames(args)))
     extra = ["--ask", "true", "--ask_model", args.ask_model]
     proc, url = launch(args.model_dir, ["tiny"], args.threads, extra=extra)
     try:

@@ -40,12 +40,11 @@ import statistics
 import sys
 import time
 from dataclasses import dataclass
-from pathlib import Path
 
 import httpx
 from tqdm import tqdm
 
-from loadtest.frames import Bodies, camera_frames, load_keyframes
+from loadtest.frames import Bodies, add_frames_args, chosen_frames, frames_label, load_keyframes
 from loadtest.observe import Samples, rusage, scrape, summed, wait_idle
 from loadtest.openloop import run_open_loop
 from loadtest.server import served_settings
@@ -82,7 +81,7 @@ def cpus_text(cpus: set[int]) -> str:
 
 
 def add_parser(sub) -> None:
-    from loadtest.cli import frame_size, positive  # the CLI's own parsers; cli imports this module
+    from loadtest.cli import positive  # the CLI's own parsers; cli imports this module
 
     s = sub.add_parser("capacity", help="one replica's highest rate within a p99 SLO, and the fleet size",
                        description=__doc__)  # fmt: skip
@@ -102,8 +101,7 @@ def add_parser(sub) -> None:
                    help="share of the measured capacity each replica runs at (default 0.7)")  # fmt: skip
     s.add_argument("--warmup", type=positive(int), default=5, help="sequential requests first (default 5)")
     s.add_argument("--max-in-flight", type=positive(int), default=64, help="connections at most")
-    s.add_argument("--frame-size", type=frame_size, default=(900, 1600), help="camera frames HxW")
-    s.add_argument("--frames-root", type=Path, help="frame cache folder (default: the user's cache)")
+    add_frames_args(s)
     s.add_argument("--pin-client", type=cpu_list, metavar="CPUS",
                    help="pin the load generator to these CPUs (1, 1,3, 2-3), e.g. the ones the server "
                         "was not started on with taskset")  # fmt: skip
@@ -285,7 +283,7 @@ def main(args) -> int:
     try:
         check(args)
         pinned = pin(args.pin_client)  # before the warm-up: every request comes from the pinned CPUs
-        bodies = Bodies(load_keyframes(camera_frames("val", 0, args.frame_size, root=args.frames_root)))
+        bodies = Bodies(load_keyframes(chosen_frames(args)))
         one = warm_up(args.url, args.model, bodies, args.warmup)
     except Refused as err:
         print(f"python -m loadtest capacity: error: {err}", file=sys.stderr)
@@ -324,7 +322,7 @@ def main(args) -> int:
     print(f"fleet: {args.vehicles} vehicles x {args.hz:g} Hz = {demand:.2f} req/s; per replica "
           f"{args.headroom:g} x {capacity:.2f} = {usable:.2f} req/s -> {replicas} replicas")  # fmt: skip
     print(f"assuming: every replica is this one (its machine, its settings, the model {args.model}); each "
-          f"vehicle sends one frame of these {args.frame_size[0]}x{args.frame_size[1]} JPEGs every "
+          f"vehicle sends one frame of {frames_label(args)} every "
           f"{1 / args.hz:g} s; the balancer spreads the load evenly enough that {args.headroom:.0%} of the "
           "capacity covers its unevenness, bursts and a replica draining; the load generator did not "
           "steal the server's CPU (on loopback it shares the machine: then the capacity is a lower "

@@ -9,6 +9,7 @@ from pathlib import Path
 from urllib.parse import urlsplit
 
 from loadtest import ask, capacity, fleet, fuzz, overload, soak
+from loadtest.frames import add_frames_args
 
 SMOKE = {"users": [1, 2], "duration": 2.0, "open_duration": 2.0, "warmup": 2}
 DEFAULTS = {"users": [1, 2, 4, 8], "duration": 30.0, "warmup": 5}
@@ -114,7 +115,7 @@ def parser() -> argparse.ArgumentParser:
         default="camera",
         help="camera: 1600x900 JPEGs; model: PNGs at the model's input size",
     )
-    c.add_argument("--frame-size", type=frame_size, default=(900, 1600), help="camera frames HxW")
+    add_frames_args(c)
     c.add_argument("--split", choices=["train", "val"], default="val")
     c.add_argument("--scene", type=int, default=0, help="world scene whose keyframes are sent")
     c.add_argument("--out", type=Path, required=True, help="report folder")

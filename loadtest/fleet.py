@@ -31,7 +31,7 @@ import httpx
 from tqdm import tqdm
 
 from loadtest import haproxy
-from loadtest.frames import Bodies, camera_frames, load_keyframes
+from loadtest.frames import Bodies, add_frames_args, chosen_frames, frames_label, load_keyframes
 from loadtest.observe import machine, proc_stat, process_cpu, rusage, wait_idle
 from loadtest.server import launch, unused_port
 from loadtest.stats import summarize
@@ -44,7 +44,7 @@ class Refused(Exception):
 
 
 def add_parser(sub) -> None:
-    from loadtest.cli import duration, frame_size, positive  # cli imports this module
+    from loadtest.cli import duration, positive  # cli imports this module
 
     s = sub.add_parser("fleet", help="throughput of replicas behind HAProxy beside one replica's",
                        description=__doc__)  # fmt: skip
@@ -54,8 +54,7 @@ def add_parser(sub) -> None:
     s.add_argument("--streams", type=positive(int), default=12, help="vehicles in the closed loop")
     s.add_argument("--duration", type=duration, default=20.0, help="per run (default 20s)")
     s.add_argument("--ort-threads", type=positive(int), default=1, help="ONNX Runtime threads a replica")
-    s.add_argument("--frame-size", type=frame_size, default=(450, 800), help="camera frames HxW")
-    s.add_argument("--frames-root", type=Path, help="frame cache folder (default: the user's cache)")
+    add_frames_args(s, (450, 800))
     s.add_argument("--json", type=Path, help="also write the figures here")
 
 
@@ -197,7 +196,7 @@ def _wait_up(stats_url: str, names: list[str], proc, log: Path, timeout_s: float
 def main(args) -> int:
     try:
         binary = check(args)
-        bodies = Bodies(load_keyframes(camera_frames("val", 0, args.frame_size, root=args.frames_root)))
+        bodies = Bodies(load_keyframes(chosen_frames(args)))
         with tempfile.TemporaryDirectory(prefix="dima-fleet-") as tmp:
             runs = measure(args, binary, bodies, Path(tmp))
     except (Refused, RuntimeError) as err:  # RuntimeError: a replica that did not start (launch)
@@ -207,7 +206,7 @@ def main(args) -> int:
     ratio = fleet.fps / one.fps if one.fps else None
     host = machine()
     print(f"{args.model}: {args.replicas} replicas behind HAProxy, {args.streams} vehicles in a closed loop, "
-          f"{args.duration:g} s a run, {args.frame_size[0]}x{args.frame_size[1]} JPEGs; "
+          f"{args.duration:g} s a run, {frames_label(args)}; "
           f"{host['cpus_usable']} usable cores ({host['cpu_model']})")  # fmt: skip
     print(table(runs))
     if ratio is not None:

@@ -78,6 +78,53 @@ def camera_frames(
     return _publish(tmp, folder)
 
 
+def add_frames_args(parser, default_size: tuple[int, int] = CAMERA_SIZE) -> None:
+    """The frame options every load test shares: world renders by size, or a folder of one's own."""
+    from loadtest.cli import frame_size  # the CLI's own parser; cli imports the commands' modules
+
+    parser.add_argument("--frame-size", type=frame_size, default=default_size, help="camera frames HxW")
+    parser.add_argument("--frames-root", type=Path, help="frame cache folder (default: the user's cache)")
+    parser.add_argument(
+        "--frames-dir",
+        type=_frames_dir_arg,
+        help="send these keyframes instead of world renders: frame0..frame9, each six camera JPEGs and "
+        "a meta.json, as `python -m model.nuscenes frames` writes them from a nuScenes dataroot",
+    )
+
+
+def keyframes_dir(folder: Path) -> Path:
+    """A user's keyframe folder, checked for all of its files before any load is sent."""
+    if not (_complete(folder, "jpg") or _complete(folder, "png")):
+        raise FileNotFoundError(
+            f"{folder} needs frame0..frame{KEYFRAMES - 1}, each with meta.json and "
+            f"{', '.join(f'{c}.jpg' for c in CAMERAS)} (or .png)"
+        )
+    return folder
+
+
+def _frames_dir_arg(text: str) -> Path:
+    import argparse
+
+    try:
+        return keyframes_dir(Path(text))
+    except FileNotFoundError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
+
+
+def chosen_frames(args, split: str = "val", scene: int = 0) -> Path:
+    """``--frames-dir`` where given, else the world scene's renders at ``--frame-size``."""
+    if args.frames_dir is not None:
+        return args.frames_dir  # checked by the parser
+    return camera_frames(split, scene, args.frame_size, root=args.frames_root)
+
+
+def frames_label(args) -> str:
+    """What the run sends, for its report: the user's keyframes or the world's renders' size."""
+    if args.frames_dir is not None:
+        return f"the keyframes in {args.frames_dir}"
+    return f"{args.frame_size[0]}x{args.frame_size[1]} world JPEGs"
+
+
 def as_model_png(jpeg: bytes, size: tuple[int, int]) -> bytes:
     """One camera JPEG resized (bilinear, as the service resizes) to the model's (H, W), as PNG."""
     from PIL import Image

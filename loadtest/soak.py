@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from loadtest.frames import Bodies, camera_frames, load_keyframes
+from loadtest.frames import Bodies, add_frames_args, chosen_frames, load_keyframes
 from loadtest.openloop import run_open_loop
 from loadtest.overload import Rss
 from loadtest.server import launch
@@ -38,7 +38,7 @@ def bad_bodies(bodies: Bodies) -> list[tuple[bytes, str]]:
 
 
 def add_parser(sub) -> None:
-    from loadtest.cli import duration, frame_size  # the CLI's own parsers; cli imports this module
+    from loadtest.cli import duration  # the CLI's own parsers; cli imports this module
 
     s = sub.add_parser("soak", help="steady traffic with bad requests mixed in, for a long time",
                        description=__doc__)  # fmt: skip
@@ -49,8 +49,7 @@ def add_parser(sub) -> None:
     s.add_argument("--threads", type=int, default=2, help="ONNX Runtime threads of the service")
     s.add_argument("--model-dir", type=Path, default=Path("artifacts"))
     s.add_argument("--out", type=Path, default=Path("runs/soak"))
-    s.add_argument("--frame-size", type=frame_size, default=(900, 1600), help="camera frames HxW")
-    s.add_argument("--frames-root", type=Path, help="frame cache folder (default: the user's cache)")
+    add_frames_args(s)
 
 
 def timeline(rows: list[list], t0: float, window: float, rss: list[tuple[float, float]]) -> list[dict]:
@@ -89,7 +88,7 @@ def plot(rows: list[dict], path: Path) -> None:
 
 
 def main(args) -> int:
-    bodies = Bodies(load_keyframes(camera_frames("val", 0, args.frame_size, root=args.frames_root)))
+    bodies = Bodies(load_keyframes(chosen_frames(args)))
     bad = bad_bodies(bodies)
     is_bad = np.random.default_rng(0).random(int(args.duration * args.rate) + 1)  # seeded: runs compare
     proc, url = launch(args.model_dir, ["tiny"], args.threads)

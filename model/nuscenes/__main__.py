@@ -2,12 +2,14 @@
 
 python -m model.nuscenes convert --dataroot data/nuscenes --version v1.0-mini --split val --out data/nusc
 python -m model.nuscenes roundtrip --world data/world --dataroot data/nusc-world --converted data/nusc-back
+python -m model.nuscenes frames --dataroot data/nuscenes --version v1.0-mini --scene scene-0103 --out F
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -63,6 +65,28 @@ def cmd_roundtrip(args) -> int:
     return 0 if rt.passes() else 1
 
 
+def cmd_frames(args) -> int:
+    from model.nuscenes.devkit import INSTALL, DatasetError
+
+    try:
+        from model.nuscenes.convert import ConvertConfig, Converter
+        from model.nuscenes.keyframes import KEYFRAMES, scene_index, write_keyframes
+    except ImportError as err:
+        print(f"frames: {INSTALL} ({err})", file=sys.stderr)
+        return 2
+    try:
+        conv = Converter(ConvertConfig(args.dataroot, args.version, args.split, out=str(args.out)))
+        index = scene_index(conv, args.scene)
+        write_keyframes(conv, index, Path(args.out), args.start)
+    except DatasetError as err:
+        print(f"frames: {err}", file=sys.stderr)
+        return 2
+    name = conv.scenes[index]["name"]
+    print(f"wrote keyframes {args.start}..{args.start + KEYFRAMES - 1} of {name} to {args.out}/ "
+          f"(python -m loadtest compare --frames-dir {args.out})")  # fmt: skip
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m model.nuscenes", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="cmd", required=True)
@@ -83,6 +107,14 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--converted", required=True, help="what convert wrote from it")
     r.add_argument("--split", choices=["train", "val"], default="val")
     r.set_defaults(fn=cmd_roundtrip)
+    f = sub.add_parser("frames", help="a scene's camera JPEGs and meta, as the load tests send them")
+    f.add_argument("--dataroot", required=True, help="the folder holding v1.0-*/, samples/ and maps/")
+    f.add_argument("--version", required=True, help="v1.0-mini or v1.0-trainval")
+    f.add_argument("--split", choices=["train", "val"], default="val")
+    f.add_argument("--scene", required=True, help="a scene's name (scene-0103) or its position in the split")
+    f.add_argument("--start", type=int, default=0, help="the scene's first keyframe sent")
+    f.add_argument("--out", type=Path, required=True, help="folder for frame0..frame9")
+    f.set_defaults(fn=cmd_frames)
     args = parser.parse_args(argv)
     return args.fn(args)
 

@@ -11,7 +11,7 @@ from tests.loadtest.conftest import FRAME_SIZE
 def test_a_short_ask_run_reports_first_tokens_and_the_cost_to_plan(mllm_repo, frame_cache, tmp_path):
     args = argparse.Namespace(duration=3.0, ask_rate=1.0, plan_rate=4.0, tokens=8, vehicles=2, threads=1,
                               model_dir=mllm_repo, ask_model="mllm", out=tmp_path, frame_size=FRAME_SIZE,
-                              frames_root=frame_cache)  # fmt: skip
+                              frames_root=frame_cache, frames_dir=None)  # fmt: skip
     assert ask.main(args) == 0
     res = json.loads((tmp_path / "ask.json").read_text())
     for run in ("ask", "mixed_ask"):

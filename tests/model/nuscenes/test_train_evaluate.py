@@ -1,5 +1,5 @@
-"""model.train and model.evaluate read a converted nuScenes set as they read the world: no code
-path of their own."""
+"""model.train, model.evaluate and model.visualize read a converted nuScenes set as they read the
+world: no code path of their own."""
 
 import json
 
@@ -9,6 +9,7 @@ import pytest
 from model.evaluate import main as evaluate
 from model.nuscenes.__main__ import main as nuscenes_cli
 from model.train import main as train
+from model.visualize import main as visualize
 from model.world.reader import WorldReader
 
 from .conftest import DEVKIT, SIZE, SKIP
@@ -42,6 +43,10 @@ def test_train_and_evaluate_on_converted_nuscenes(dataroot, tmp_path):
         # the last 6 samples of each scene lack a full future and are excluded, and counted
         assert tiny["frames"] == 28 and tiny["invalid_frames"] == 12
         assert np.isfinite([tiny["L2_1s"], tiny["L2_2s"], tiny["L2_3s"]]).all()
+    png = tmp_path / "plan.png"
+    assert visualize(["--checkpoint", str(run / "checkpoint.pt"), "--data", str(data), "--index", "3",
+                      "--out", str(png)]) == 0  # fmt: skip
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
 
 
 def test_convert_resumes_at_the_first_missing_shard(dataroot, tmp_path):
