@@ -5,11 +5,15 @@
 Three measurements, one after the other (on two cores they would skew each other):
 1. each stage's floor alone, in this process (``service.floors``): wall p50 and CPU per call;
 2. a bare ASGI echo of the same body under uvicorn: the HTTP floor, client p50 and server CPU;
-3. a real ``dima-serve`` answering the same ``/plan`` body from one sequential client, sampled by
-   ``py-spy --threads`` (a sampling profiler that reads the process from outside, so the server
-   runs unmodified). Each thread's CPU over the run is read exactly from ``/proc`` and split over
-   the stages in proportion to that thread's samples (a sample is charged to the innermost stage
-   its stack is in); a thread the sampler never sees has no Python frames: ONNX Runtime's pool.
+3. a real ``dima-serve`` answering the same ``/plan`` body from one sequential client, twice:
+   unsampled, for the latency bars, then sampled by ``py-spy --threads`` (a sampling profiler
+   that reads the process from outside, so the server runs unmodified; its own CPU on the other
+   core still slows the server, which is why the bars do not use that run). Each thread's CPU
+   over the sampled run is read exactly from ``/proc`` and split over the stages in proportion to
+   that thread's samples (a sample is charged to the innermost stage its stack is in); a thread
+   the sampler never sees has no Python frames: ONNX Runtime's pool;
+4. ORT alone again, so that the bars compare with the mean of ORT before and after the server's
+   runs on a host whose speed drifts between minutes.
 The table sets each stage's CPU in the server beside its floor, then the CPU by thread and the
 frames that take the most; the last lines check issue 19's latency bars against the floors of the
 same run. py-spy needs ptrace (the server's user, or CAP_SYS_PTRACE in a container).
@@ -285,8 +289,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--runs", type=int, default=200)
     p.add_argument("--threads", type=int, default=2, help="ONNX Runtime threads, alone and in the server")
     p.add_argument("--spy-rate", type=int, default=200, help="py-spy samples a second")
-    p.add_argument("--ort-spin", choices=("true", "false"), default="false",
-                   help="ONNX Runtime's threads busy-wait between runs, alone and in the server")
+    p.add_argument(
+        "--ort-spin",
+        choices=("true", "false"),
+        default="false",
+        help="ONNX Runtime's threads busy-wait between runs, alone and in the server",
+    )
     p.add_argument("--decode-threads", type=int, default=2, help="the server's decode pool")
     p.add_argument("--json", type=Path, help="write the figures here too")
     args = p.parse_args(argv)
@@ -299,29 +307,36 @@ def main(argv: list[str] | None = None) -> int:
     frames = camera_frames()
     body, ctype = floors.multipart_body(frames, meta.model_dump_json(exclude_none=True))
 
-    floor_of, server_decode, rhythm_ms = measure_floors(ServedModel(args.model_dir / args.model, args.threads,
-                                                         spin=args.ort_spin == "true"), frames,
-                                             body, ctype, meta, args.runs)  # fmt: skip
+    model = ServedModel(args.model_dir / args.model, args.threads, spin=args.ort_spin == "true")
+    floor_of, server_decode, rhythm_ms = measure_floors(model, frames, body, ctype, meta, args.runs)
     echo = echo_floor(body, ctype, args.runs)
     floor_of["HTTP + framework"] = {"wall_ms": echo["p50_ms"], "cpu_ms": echo["cpu_ms"]}
 
     flags = ("--ort_spin", args.ort_spin, "--decode_threads", str(args.decode_threads))
     proc, url = start_server(args.model_dir, [args.model], args.threads, flags)
     try:
+        plain = post_loop(
+            url, f"/plan?model={args.model}", body, ctype, args.runs, proc.pid, "/plan unsampled"
+        )
+        plain.pop("thread_cpu_ms")
         served = spied(url, proc.pid, body, ctype, args.model, args.runs, args.spy_rate)
     finally:
         proc.terminate()
         proc.wait(10)
-    report(args, floor_of, server_decode, rhythm_ms, echo, served)
+    feed = model.feed([decoded(model, frames, meta)])
+    ort_after = floor(lambda: model.session.run(None, feed), args.runs)["wall_ms"]
+    report(args, floor_of, server_decode, rhythm_ms, echo, served, plain, ort_after)
     if args.json:
         args.json.write_text(json.dumps({"model": args.model, "threads": args.threads, "runs": args.runs,
                                          "floors": floor_of, "server_decode": server_decode,
-                                         "ort_in_rhythm_ms": rhythm_ms, "echo": echo,
-                                         "served": served}, indent=1))  # fmt: skip
+                                         "ort_in_rhythm_ms": rhythm_ms, "echo": echo, "plain": plain,
+                                         "ort_alone_after_ms": ort_after, "served": served},
+                                        indent=1))  # fmt: skip
     return 0
 
 
-def report(args, floor_of: dict, server_decode: dict, rhythm_ms: float, echo: dict, served: dict) -> None:
+def report(args, floor_of: dict, server_decode: dict, rhythm_ms: float, echo: dict, served: dict, plain: dict,
+           ort_after: float) -> None:  # fmt: skip
     stages = served["stages_ms"]
     print(f"{os.cpu_count()} CPUs, {args.model}, ONNX Runtime {args.threads} threads, {args.runs} requests, "
           f"(spin {args.ort_spin}), {args.decode_threads} decode threads, one client, six 1600x900 JPEGs; "
@@ -335,9 +350,10 @@ def report(args, floor_of: dict, server_decode: dict, rhythm_ms: float, echo: di
         print(f"| {stage} | {stages.get(stage, 0.0):.2f} | {alone} |")
     total_floor = sum(f["cpu_ms"] for f in floor_of.values())
     print(f"| **all** | **{served['cpu_ms']:.2f}** | **{total_floor:.2f}** |")
-    s = served["server_ms"]
-    print(f"\n/plan p50 {served['p50_ms']:.1f} ms (server: decode {s['decode_ms']:.1f}, queue "
-          f"{s['queue_ms']:.1f}, inference {s['inference_ms']:.1f}); bare ASGI echo p50 "
+    s, u = served["server_ms"], plain["server_ms"]
+    print(f"\n/plan p50 {plain['p50_ms']:.1f} ms unsampled (server: decode {u['decode_ms']:.1f}, queue "
+          f"{u['queue_ms']:.1f}, inference {u['inference_ms']:.1f}), {plain['cpu_ms']:.1f} ms CPU a request; "
+          f"under py-spy {served['p50_ms']:.1f} ms (inference {s['inference_ms']:.1f}); bare ASGI echo p50 "
           f"{echo['p50_ms']:.1f} ms")  # fmt: skip
     print(f"server CPU per request {served['cpu_ms']:.1f} ms = {served['cpu_ms'] / total_floor:.2f}x the sum "
           f"of the floors ({total_floor:.1f} ms)")  # fmt: skip
@@ -349,16 +365,21 @@ def report(args, floor_of: dict, server_decode: dict, rhythm_ms: float, echo: di
     print("the event loop's own (MainThread):")
     for t in served["thread_frames"].get("MainThread", []):
         print(f"  {t['ms']:6.2f}  {t['stage']:<24} {t['frame']}")
-    jpeg, ort = floor_of["decode (JPEG)"]["wall_ms"], floor_of["inference (ORT)"]["wall_ms"]
+    jpeg, before = floor_of["decode (JPEG)"]["wall_ms"], floor_of["inference (ORT)"]["wall_ms"]
+    ort = (before + ort_after) / 2
+    print(f"ORT alone {before:.1f} ms before the server's runs, {ort_after:.1f} ms after: the bars use "
+          f"{ort:.1f} ms and the unsampled run")  # fmt: skip
     bar = jpeg + ort + 3.0
-    print(f"bar: /plan p50 {served['p50_ms']:.1f} ms <= JPEG floor {jpeg:.1f} + ORT alone {ort:.1f} + 3 = "
-          f"{bar:.1f} ms: {'met' if served['p50_ms'] <= bar else 'missed'}")  # fmt: skip
-    print(f"bar: in-server inference {s['inference_ms']:.1f} ms within 10% of ORT alone {ort:.1f} ms: "
-          f"{s['inference_ms'] / ort:.2f}x, {'met' if s['inference_ms'] <= 1.1 * ort else 'missed'}")
+    print(f"bar: /plan p50 {plain['p50_ms']:.1f} ms <= JPEG floor {jpeg:.1f} + ORT alone {ort:.1f} + 3 = "
+          f"{bar:.1f} ms: {'met' if plain['p50_ms'] <= bar else 'missed'}")  # fmt: skip
+    print(
+        f"bar: in-server inference {u['inference_ms']:.1f} ms within 10% of ORT alone {ort:.1f} ms: "
+        f"{u['inference_ms'] / ort:.2f}x, {'met' if u['inference_ms'] <= 1.1 * ort else 'missed'}"
+    )
     print(f"ORT in the server's rhythm (each run right after a decode, in its own thread, no HTTP): "
           f"{rhythm_ms:.1f} ms, {rhythm_ms / ort:.2f}x ORT alone back to back")  # fmt: skip
     print(f"server decode alone {server_decode['wall_ms']:.1f} ms vs its JPEG floor {jpeg:.1f} ms; in the "
-          f"server {s['decode_ms']:.1f} ms")  # fmt: skip
+          f"server {u['decode_ms']:.1f} ms")  # fmt: skip
 
 
 if __name__ == "__main__":
