@@ -12,8 +12,9 @@ Three measurements, one after the other (on two cores they would skew each other
    over the sampled run is read exactly from ``/proc`` and split over the stages in proportion to
    that thread's samples (a sample is charged to the innermost stage its stack is in); a thread
    the sampler never sees has no Python frames: ONNX Runtime's pool;
-4. ORT alone again, so that the bars compare with the mean of ORT before and after the server's
-   runs on a host whose speed drifts between minutes.
+   the unsampled run also times the JPEG and ORT floors once after each request, while the
+   server idles, so that the bars compare request and floors on the same host minute (this
+   shared host's speed drifts by half within minutes).
 The table sets each stage's CPU in the server beside its floor, then the CPU by thread and the
 frames that take the most; the last lines check issue 19's latency bars against the floors of the
 same run. py-spy needs ptrace (the server's user, or CAP_SYS_PTRACE in a container).
@@ -161,12 +162,17 @@ def floor(fn, runs: int, warmup: int = 3) -> dict:
     return {"wall_ms": float(np.median(times) * 1e3), "cpu_ms": cpu * 1e3}
 
 
-def post_loop(url: str, path: str, body: bytes, ctype: str, runs: int, pid: int, label: str) -> dict:
+def post_loop(url: str, path: str, body: bytes, ctype: str, runs: int, pid: int, label: str,
+              between: dict[str, Callable[[], object]] | None = None) -> dict:  # fmt: skip
     """One client posting ``body`` ``runs`` times in sequence: client p50 ms, server CPU ms per
-    request, and the server's timing medians when it sends them."""
+    request, and the server's timing medians when it sends them. ``between``: floors run after
+    each request while the server idles, so that they meet the same host as the requests (this
+    shared host's speed drifts within a minute); each is run three times back to back and the
+    third is timed, so it is warm as a floor is; their p50 ms come back as ``between_ms``."""
     import httpx
 
-    times, timing = [], []
+    between = between or {}
+    times, timing, paired = [], [], {name: [] for name in between}
     with httpx.Client(base_url=url, timeout=30, headers={"content-type": ctype}) as client:
         for _ in range(5):  # warm the connection and the caches
             client.post(path, content=body).raise_for_status()
@@ -179,12 +185,18 @@ def post_loop(url: str, path: str, body: bytes, ctype: str, runs: int, pid: int,
                 raise RuntimeError(f"{path} answered {r.status_code}: {r.text[:300]}")
             if "timing" in (js := r.json()):
                 timing.append(js["timing"])
+            for name, fn in between.items():
+                fn(), fn()
+                t = time.perf_counter()
+                fn()
+                paired[name].append(time.perf_counter() - t)
         cpu = (cpu_s(pid) - c) / runs
         after = thread_cpu(pid)
     per_thread = {tid: (v - threads.get(tid, 0.0)) / runs * 1e3 for tid, v in after.items()}
     med = {k: float(np.median([t[k] for t in timing])) for k in timing[0]} if timing else None
     return {"p50_ms": float(np.median(times) * 1e3), "cpu_ms": cpu * 1e3, "server_ms": med,
-            "thread_cpu_ms": per_thread}  # fmt: skip
+            "thread_cpu_ms": per_thread,
+            "between_ms": {k: float(np.median(v) * 1e3) for k, v in paired.items()}}  # fmt: skip
 
 
 def echo_floor(body: bytes, ctype: str, runs: int) -> dict:
@@ -315,28 +327,27 @@ def main(argv: list[str] | None = None) -> int:
     flags = ("--ort_spin", args.ort_spin, "--decode_threads", str(args.decode_threads))
     proc, url = start_server(args.model_dir, [args.model], args.threads, flags)
     try:
-        plain = post_loop(
-            url, f"/plan?model={args.model}", body, ctype, args.runs, proc.pid, "/plan unsampled"
-        )
+        path, jpegs = f"/plan?model={args.model}", [frames[c] for c in CAMERAS]
+        feed = model.feed([decoded(model, frames, meta)])
+        paired = {"decode (JPEG)": lambda: floors.jpeg_scaled(jpegs, model.image_size),
+                  "inference (ORT)": lambda: model.session.run(None, feed)}  # fmt: skip
+        plain = post_loop(url, path, body, ctype, args.runs, proc.pid, "/plan, floors between", paired)
         plain.pop("thread_cpu_ms")
         served = spied(url, proc.pid, body, ctype, args.model, args.runs, args.spy_rate)
     finally:
         proc.terminate()
         proc.wait(10)
-    feed = model.feed([decoded(model, frames, meta)])
-    ort_after = floor(lambda: model.session.run(None, feed), args.runs)["wall_ms"]
-    report(args, floor_of, server_decode, rhythm_ms, echo, served, plain, ort_after)
+    report(args, floor_of, server_decode, rhythm_ms, echo, served, plain)
     if args.json:
         args.json.write_text(json.dumps({"model": args.model, "threads": args.threads, "runs": args.runs,
                                          "floors": floor_of, "server_decode": server_decode,
                                          "ort_in_rhythm_ms": rhythm_ms, "echo": echo, "plain": plain,
-                                         "ort_alone_after_ms": ort_after, "served": served},
-                                        indent=1))  # fmt: skip
+                                         "served": served}, indent=1))  # fmt: skip
     return 0
 
 
-def report(args, floor_of: dict, server_decode: dict, rhythm_ms: float, echo: dict, served: dict, plain: dict,
-           ort_after: float) -> None:  # fmt: skip
+def report(args, floor_of: dict, server_decode: dict, rhythm_ms: float, echo: dict, served: dict,
+           plain: dict) -> None:  # fmt: skip
     stages = served["stages_ms"]
     print(f"{os.cpu_count()} CPUs, {args.model}, ONNX Runtime {args.threads} threads, {args.runs} requests, "
           f"(spin {args.ort_spin}), {args.decode_threads} decode threads, one client, six 1600x900 JPEGs; "
@@ -365,10 +376,12 @@ def report(args, floor_of: dict, server_decode: dict, rhythm_ms: float, echo: di
     print("the event loop's own (MainThread):")
     for t in served["thread_frames"].get("MainThread", []):
         print(f"  {t['ms']:6.2f}  {t['stage']:<24} {t['frame']}")
-    jpeg, before = floor_of["decode (JPEG)"]["wall_ms"], floor_of["inference (ORT)"]["wall_ms"]
-    ort = (before + ort_after) / 2
-    print(f"ORT alone {before:.1f} ms before the server's runs, {ort_after:.1f} ms after: the bars use "
-          f"{ort:.1f} ms and the unsampled run")  # fmt: skip
+    jpeg, ort = plain["between_ms"]["decode (JPEG)"], plain["between_ms"]["inference (ORT)"]
+    print(
+        f"floors timed between the unsampled requests: JPEG {jpeg:.1f} ms, ORT alone {ort:.1f} ms "
+        f"(before the server started: {floor_of['decode (JPEG)']['wall_ms']:.1f} and "
+        f"{floor_of['inference (ORT)']['wall_ms']:.1f} ms); the bars use these and the unsampled run"
+    )
     bar = jpeg + ort + 3.0
     print(f"bar: /plan p50 {plain['p50_ms']:.1f} ms <= JPEG floor {jpeg:.1f} + ORT alone {ort:.1f} + 3 = "
           f"{bar:.1f} ms: {'met' if plain['p50_ms'] <= bar else 'missed'}")  # fmt: skip
@@ -377,9 +390,11 @@ def report(args, floor_of: dict, server_decode: dict, rhythm_ms: float, echo: di
         f"{u['inference_ms'] / ort:.2f}x, {'met' if u['inference_ms'] <= 1.1 * ort else 'missed'}"
     )
     print(f"ORT in the server's rhythm (each run right after a decode, in its own thread, no HTTP): "
-          f"{rhythm_ms:.1f} ms, {rhythm_ms / ort:.2f}x ORT alone back to back")  # fmt: skip
-    print(f"server decode alone {server_decode['wall_ms']:.1f} ms vs its JPEG floor {jpeg:.1f} ms; in the "
-          f"server {u['decode_ms']:.1f} ms")  # fmt: skip
+          f"{rhythm_ms:.1f} ms, {rhythm_ms / floor_of['inference (ORT)']['wall_ms']:.2f}x ORT alone back to "
+          "back (both before the server started)")  # fmt: skip
+    print(f"server decode alone {server_decode['wall_ms']:.1f} ms vs its JPEG floor "
+          f"{floor_of['decode (JPEG)']['wall_ms']:.1f} ms (both before the server started); in the server "
+          f"{u['decode_ms']:.1f} ms")  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -131,6 +131,11 @@ def test_profile_runs_against_a_real_server_sampled_by_py_spy(model_repo, tmp_pa
     assert "MainThread" in served["threads_ms"] and served["thread_frames"]["MainThread"]
     assert all(f["cpu_ms"] > 0 and f["wall_ms"] > 0 for f in got["floors"].values())
     assert got["echo"]["p50_ms"] > 0 and got["ort_in_rhythm_ms"] > 0
+    # the bars' run: unsampled, with the JPEG and ORT floors timed between its requests
+    plain = got["plain"]
+    assert plain["p50_ms"] > 0 and plain["server_ms"]["inference_ms"] > 0
+    assert set(plain["between_ms"]) == {"decode (JPEG)", "inference (ORT)"}
+    assert all(v > 0 for v in plain["between_ms"].values())
     assert served["top_frames"] and all(t["stage"] in stages for t in served["top_frames"])
     printed = capsys.readouterr().out
     assert "| decode (JPEG) |" in printed and "bar: /plan p50" in printed
