@@ -27,6 +27,7 @@ import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from itertools import takewhile
 from pathlib import Path
 
 import httpx
@@ -309,9 +310,11 @@ def test_a_fleet_keeps_streams_on_their_replica_and_survives_a_drain(bodies, fle
         if s not in moved:  # consistent hashing: only the victim's streams move
             assert {a.replica for a in answers} == {home[s]} and all(a.fused for a in answers), (s, answers)
             continue
-        before = [a for a in answers if a.sent < marks["kill"]]
+        # by replica, not by send time: a keyframe sent just before the signal may reach the victim
+        # after it and be redispatched by HAProxy (its wredis), as a slow host made one in CI
+        before = list(takewhile(lambda a: a.replica == victim_name, answers))
         after = answers[len(before) :]
-        assert all(a.replica == victim_name and a.fused for a in before), (s, answers)
+        assert all(a.fused for a in before) and all(a.sent < marks["out"] for a in before), (s, answers)
         new = after[0].replica
         assert new not in (None, victim_name) and {a.replica for a in after} == {new}, (s, answers, seen)
         # a fresh start once on the new replica, then fused again from the next keyframe
