@@ -160,6 +160,7 @@ def main(argv: list[str] | None = None) -> int:
     print("| decoder | one thread ms | two threads ms | pixels vs PIL draft: max / mean | "
           "plan vs PIL draft: max / mean m |")  # fmt: skip
     print("|---|---:|---:|---:|---:|")
+
     def one_thread(d: Decoder) -> Callable[[], list]:
         return lambda: [d(one[c], size) for c in CAMERAS]
 

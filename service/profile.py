@@ -12,9 +12,9 @@ Three measurements, one after the other (on two cores they would skew each other
    over the sampled run is read exactly from ``/proc`` and split over the stages in proportion to
    that thread's samples (a sample is charged to the innermost stage its stack is in); a thread
    the sampler never sees has no Python frames: ONNX Runtime's pool;
-   the unsampled run also times the JPEG and ORT floors once after each request, while the
-   server idles, so that the bars compare request and floors on the same host minute (this
-   shared host's speed drifts by half within minutes).
+   the unsampled run also times the JPEG and ORT floors after each request (the third of three
+   calls back to back, so warm), while the server idles, so that the bars compare request and
+   floors on the same host minute (this shared host's speed drifts by half within minutes).
 The table sets each stage's CPU in the server beside its floor, then the CPU by thread and the
 frames that take the most; the last lines check issue 19's latency bars against the floors of the
 same run. py-spy needs ptrace (the server's user, or CAP_SYS_PTRACE in a container).

@@ -71,6 +71,23 @@ def reference_frame(nusc, sample: dict) -> EgoFrame:
     return EgoFrame.of(nusc.get("ego_pose", sd["ego_pose_token"]))
 
 
+@dataclass(frozen=True)
+class SceneTrack:
+    """One scene's keyframes in order, with their ego frames, timestamps and CAN bus status."""
+
+    samples: list[dict]
+    frames: list[EgoFrame]
+    times: np.ndarray  # int64 [S], microseconds
+    can: np.ndarray | None  # [S, 3] where the CAN bus expansion holds the scene
+
+    def ego(self, k: int) -> dict[str, np.ndarray]:
+        """``ego_labels`` of keyframe k, with the CAN bus status where there is one."""
+        ego = ego_labels(self.frames, self.times, k)
+        if self.can is not None:
+            ego["ego_status"] = self.can[k]
+        return ego
+
+
 class Converter:
     """Holds the devkit's database, the maps (one labeller per location) and the QA and tag lists."""
 
@@ -93,25 +110,28 @@ class Converter:
             self.maps[location] = MapLabeller(load_map(self.cfg.dataroot, location))
         return location, self.maps[location]
 
+    def track(self, index: int) -> SceneTrack:
+        """Scene ``index`` of the split, walked from its first keyframe to its last."""
+        scene, samples, tok = self.scenes[index], [], self.scenes[index]["first_sample_token"]
+        while tok:
+            samples.append(self.nusc.get("sample", tok))
+            tok = samples[-1]["next"]
+        times = np.array([s["timestamp"] for s in samples], dtype=np.int64)
+        can = can_bus_status(self.can, scene["name"], times) if self.can is not None else None
+        return SceneTrack(samples, [reference_frame(self.nusc, s) for s in samples], times, can)
+
     def scene_samples(self, index: int) -> list[dict]:
         """Every keyframe of scene ``index`` of the split, as the world's sample dicts."""
         nusc, scene = self.nusc, self.scenes[index]
         location, labeller = self.map_for(scene)
-        samples, tok = [], scene["first_sample_token"]
-        while tok:
-            samples.append(nusc.get("sample", tok))
-            tok = samples[-1]["next"]
-        frames = [reference_frame(nusc, s) for s in samples]
-        times = np.array([s["timestamp"] for s in samples], dtype=np.int64)
+        track = self.track(index)
+        samples, frames = track.samples, track.frames
         tokens = [s["token"] for s in samples]
         tags = sorted(t for t, names in self.tags.items() if scene["name"] in names)
-        can = can_bus_status(self.can, scene["name"], times) if self.can is not None else None
         out = []
         for k, sample in enumerate(samples):
             images, mats = read_cameras(nusc, sample, frames[k], self.cfg.image_size)
-            ego = ego_labels(frames, times, k)
-            if can is not None:
-                ego["ego_status"] = can[k]
+            ego = track.ego(k)
             out.append({
                 "images": images, "ego2img": mats, **ego,
                 **agent_labels(nusc, sample, frames[k], tokens),

@@ -13,11 +13,8 @@ import json
 import shutil
 from pathlib import Path
 
-import numpy as np
-
-from model.nuscenes.convert import Converter, reference_frame
+from model.nuscenes.convert import Converter
 from model.nuscenes.devkit import DatasetError
-from model.nuscenes.ego import can_bus_status, ego_labels
 from model.world.camera import CAMERAS
 from model.world.classes import COMMANDS
 
@@ -38,19 +35,13 @@ def scene_index(conv: Converter, scene: str) -> int:
 
 def write_keyframes(conv: Converter, index: int, out: Path, start: int = 0) -> list[dict]:
     """KEYFRAMES keyframes of scene ``index`` from keyframe ``start`` into ``out``; returns their metas."""
-    nusc, scene = conv.nusc, conv.scenes[index]
-    samples, tok = [], scene["first_sample_token"]
-    while tok:
-        samples.append(nusc.get("sample", tok))
-        tok = samples[-1]["next"]
+    nusc, scene, track = conv.nusc, conv.scenes[index], conv.track(index)
+    samples = track.samples
     if start < 0 or start + KEYFRAMES > len(samples):
         raise DatasetError(
             f"scene {scene['name']} has {len(samples)} keyframes: keyframes {start}..{start + KEYFRAMES - 1} "
             f"do not fit (--start 0..{max(len(samples) - KEYFRAMES, 0)})"
         )
-    frames = [reference_frame(nusc, s) for s in samples]
-    times = np.array([s["timestamp"] for s in samples], dtype=np.int64)
-    can = can_bus_status(conv.can, scene["name"], times) if conv.can is not None else None
     metas = []
     for k in range(KEYFRAMES):
         i = start + k
@@ -63,10 +54,9 @@ def write_keyframes(conv: Converter, index: int, out: Path, start: int = 0) -> l
             if not src.is_file():
                 raise DatasetError(f"missing image {src}")
             shutil.copyfile(src, folder / f"{cam}.jpg")
-        ego = ego_labels(frames, times, i)
-        status = can[i] if can is not None else ego["ego_status"]
-        meta = {"command": COMMANDS[int(ego["command"])], "ego_status": [round(float(v), 4) for v in status],
-                "stream_id": scene["name"]}  # fmt: skip
+        ego = track.ego(i)
+        status = [round(float(v), 4) for v in ego["ego_status"]]
+        meta = {"command": COMMANDS[int(ego["command"])], "ego_status": status, "stream_id": scene["name"]}
         (folder / "meta.json").write_text(json.dumps(meta) + "\n")
         metas.append(meta)
     return metas

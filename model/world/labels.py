@@ -38,10 +38,10 @@ def densify(points: np.ndarray, step: float = 0.25) -> np.ndarray:
     spaced evenly over the whole length would cut each corner by up to ``step`` / 2."""
     seg = np.linalg.norm(np.diff(points, axis=0), axis=1)
     counts = np.maximum(np.ceil(seg / step - 1e-6), 1).astype(int)  # a 1.0000000001 m step is one metre
-    parts = [points[:1]]
-    for a, b, n in zip(points[:-1], points[1:], counts, strict=True):
-        parts.append(a + np.arange(1, n + 1)[:, None] / n * (b - a))
-    return np.concatenate(parts)
+    seg_of = np.repeat(np.arange(len(seg)), counts)  # the segment each new point lies on
+    k = np.arange(len(seg_of)) - np.repeat(np.cumsum(counts) - counts, counts) + 1  # 1..n within it
+    a, b = points[seg_of], points[seg_of + 1]
+    return np.concatenate([points[:1], a + (k / counts[seg_of])[:, None] * (b - a)])
 
 
 class SceneLabeller:
