@@ -22,6 +22,9 @@ from PIL import Image
 
 MAX_SIDE = 8192  # px: beyond any automotive camera
 MAX_PIXELS = 40_000_000
+# a header read on the event loop: libjpeg-turbo walks a JPEG's markers at ~5 ms a MB if a crafted
+# file is all markers, so only frames up to a camera JPEG's size (130-250 KB) are read there
+LOOP_HEADER_BYTES = 512 * 1024
 _MAGIC = {b"\xff\xd8\xff": "JPEG", b"\x89PNG\r\n\x1a\n": "PNG"}
 _TURBO_SPACES = ("YCbCr", "Gray")  # JPEG colour spaces libjpeg-turbo converts to RGB itself
 
@@ -30,9 +33,14 @@ class FrameError(ValueError):
     """A frame that cannot be used; the message says why (it goes back to the client)."""
 
 
-def sniff(data: bytes) -> str:
+class SlowHeader(Exception):
+    """The frame's header needs PIL to read (a PNG, a JPEG libjpeg-turbo does not convert)."""
+
+
+def sniff(data: bytes | memoryview) -> str:
+    head = bytes(data[:8])
     for magic, kind in _MAGIC.items():
-        if data.startswith(magic):
+        if head.startswith(magic):
             return kind
     raise FrameError("not a JPEG or PNG image")
 
@@ -40,8 +48,14 @@ def sniff(data: bytes) -> str:
 class Opened:
     """A frame whose header is read and checked, not yet decoded."""
 
-    def __init__(self, data: bytes):
+    def __init__(self, data: bytes | memoryview, pil: bool = True):
+        """``pil=False``: raise SlowHeader rather than have PIL read the header, or read one of a
+        file over ``LOOP_HEADER_BYTES``. libjpeg-turbo reads a camera JPEG's in microseconds, so
+        that much may run on the event loop; PIL reading a PNG's chunks (or a JPEG's markers, in
+        Python) takes work a crafted file can make large."""
         self.kind, self.data = sniff(data), data
+        if not pil and len(data) > LOOP_HEADER_BYTES:
+            raise SlowHeader
         self.img: Image.Image | None = None  # opened by PIL: a PNG, or a JPEG libjpeg-turbo won't convert
         space = None
         if self.kind == "JPEG":
@@ -50,6 +64,8 @@ class Opened:
             except ValueError as err:
                 raise FrameError(f"corrupt JPEG image: {err}") from None
         if space not in _TURBO_SPACES:
+            if not pil:
+                raise SlowHeader
             h, w = self._open_pil()
         if not (0 < w <= MAX_SIDE and 0 < h <= MAX_SIDE and w * h <= MAX_PIXELS):
             raise FrameError(_too_big(w, h))

@@ -3,7 +3,7 @@
 
 - the HTTP floor: ``echo``, a bare ASGI app that reads the whole body and answers a fixed JSON of
   a plan's size, run under the same uvicorn (uvloop, httptools) as ``dima-serve``;
-- the multipart floor: starlette's form parser (what ``/plan`` uses) on the very same body;
+- the multipart floor: ``service.multipart`` (what ``/plan`` uses) on the very same body;
 - the JPEG floor: libjpeg-turbo's entropy decoding at the DCT scale the server uses, no resize;
 - the resize floor: the scaled frames resized to the model's input;
 - the ORT floor: ``session.run`` on the decoded feed, with the server's session options;
@@ -12,13 +12,13 @@
 
 from __future__ import annotations
 
-import asyncio
 import secrets
 import time
 from collections.abc import Callable
 
 import numpy as np
 
+from service import multipart
 from service.decode import Opened
 
 ECHO_BODY = b'{"echo": "' + b"0" * 1400 + b'"}'  # about a plan without agents or map
@@ -68,33 +68,8 @@ def timed(fn: Callable[[], object], runs: int, warmup: int = 3) -> list[float]:
 
 
 def multipart_parser(body: bytes, content_type: str) -> Callable[[], dict[str, bytes]]:
-    """A call that runs starlette's form parser on ``body``, as ``/plan`` does (part name -> bytes),
-    on one event loop kept for all calls (a new loop a call would cost more than the parse)."""
-    from starlette.datastructures import UploadFile
-    from starlette.requests import Request
-
-    scope = {"type": "http", "method": "POST", "path": "/plan", "query_string": b"",
-             "headers": [(b"content-type", content_type.encode())]}  # fmt: skip
-
-    async def parse() -> dict[str, bytes]:
-        sent = False
-
-        async def receive():
-            nonlocal sent
-            if sent:
-                return {"type": "http.disconnect"}
-            sent = True
-            return {"type": "http.request", "body": body, "more_body": False}
-
-        form = await Request(scope, receive).form(max_files=16, max_fields=16, max_part_size=16 << 20)
-        out = {}
-        for name, part in form.multi_items():
-            out[name] = await part.read() if isinstance(part, UploadFile) else part.encode()
-        await form.close()
-        return out
-
-    loop = asyncio.new_event_loop()
-    return lambda: loop.run_until_complete(parse())
+    """A call that splits ``body`` into its parts as ``/plan`` does (part name -> bytes)."""
+    return lambda: {p.name: p.data for p in multipart.parse(body, content_type)}
 
 
 def jpeg_scaled(frames: list[bytes], size: tuple[int, int]) -> list[np.ndarray]:

@@ -9,6 +9,7 @@ from __future__ import annotations
 import hashlib
 import json
 from dataclasses import dataclass
+from enum import StrEnum
 from pathlib import Path
 
 import numpy as np
@@ -34,12 +35,19 @@ class PlanInput:
     prev_bev: np.ndarray | None = None
 
 
+class Spin(StrEnum):
+    """When ONNX Runtime's intra-op threads busy-wait for work instead of sleeping."""
+
+    OFF = "off"  # never: each parallel section of a run wakes them, which is dear on a VM
+    RUN = "run"  # within a run only; they sleep once it returns (session.force_spinning_stop)
+    ALWAYS = "always"  # ONNX Runtime's default: on after each run too, holding a core from decoding
+
+
 class ServedModel:
-    def __init__(self, folder: Path, threads: int, int8: bool = False, spin: bool = False):
+    def __init__(self, folder: Path, threads: int, int8: bool = False, spin: Spin = Spin.RUN):
         """``int8``: serve ``planner.int8.onnx`` (``python -m export.quantize`` keeps one only where
-        it is faster and costs under 5% of L2) instead of the float graph. ``spin``: ONNX Runtime's
-        intra-op threads busy-wait for work after each run (ONNX Runtime's own default), or sleep
-        (the service's default, ``Settings.ort_spin``)."""
+        it is faster and costs under 5% of L2) instead of the float graph. ``spin``: when ONNX
+        Runtime's intra-op threads busy-wait (``Settings.ort_spin``)."""
         import onnxruntime as ort
 
         self.folder = folder
@@ -53,9 +61,10 @@ class ServedModel:
         opts = ort.SessionOptions()
         opts.intra_op_num_threads = threads
         opts.inter_op_num_threads = 1
-        # a spinning pool thread holds its core for a while after each run, which the next
-        # request's decoding on the same two cores then waits for
-        opts.add_session_config_entry("session.intra_op.allow_spinning", "1" if spin else "0")
+        # a pool thread spinning after a run holds the core the next request's decoding needs
+        opts.add_session_config_entry("session.intra_op.allow_spinning", "0" if spin == Spin.OFF else "1")
+        if spin == Spin.RUN:
+            opts.add_session_config_entry("session.force_spinning_stop", "1")
         # export saved the graph at the portable "extended" level; "all" adds the NCHWc layout
         # transforms, tuned to this CPU's vector width (ONNX Runtime warns against saving those),
         # so they are applied here, once per session: on Tiny they halve the latency
@@ -140,7 +149,7 @@ class ServedModel:
 
 
 def load_model(
-    model_dir: Path, name: str, threads: int, int8: bool = False, spin: bool = False
+    model_dir: Path, name: str, threads: int, int8: bool = False, spin: Spin = Spin.RUN
 ) -> ServedModel:
     """One model from the repository; any failure (missing, tampered, unreadable graph) is a
     ModelLoadError that says which file and why."""

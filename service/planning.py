@@ -8,6 +8,7 @@ import functools
 import math
 import time
 import uuid
+from collections import deque
 
 import numpy as np
 
@@ -16,7 +17,7 @@ from model.world.camera import CAMERAS, CameraRig
 from model.world.classes import AGENT_CLASSES, MAP_CLASSES
 from service.asking import Frame
 from service.batcher import DeadlineExceeded
-from service.decode import DecodeRate, FrameError, Opened, scale_ego2img
+from service.decode import DecodeRate, FrameError, Opened, SlowHeader, scale_ego2img
 from service.models import PlanInput, ServedModel
 from service.schemas import Agent, EgoMotion, MapElement, PlanMeta, PlanResponse, Timing, Waypoint
 from service.state import ApiError, AppState
@@ -54,15 +55,17 @@ def open_frames(
     rate: DecodeRate | None = None,
     budget_s: float = math.inf,
     left_s: float = math.inf,
+    pil: bool = True,
 ) -> tuple[dict[str, Opened], np.ndarray]:
     """The six frames' headers, read and checked before any pixel is decoded -> (camera -> its
     opened frame, ego2img [6, 4, 4] scaled to the model's size). Frames whose declared pixels would
     take longer than ``budget_s`` to decode are refused (422), and ones that would not decode in
-    the ``left_s`` the request has left get 504."""
+    the ``left_s`` the request has left get 504. ``pil=False``: SlowHeader for a header only PIL
+    reads (``Opened``)."""
     opened = {}
     for cam in CAMERAS:
         try:
-            opened[cam] = Opened(frames[cam])
+            opened[cam] = Opened(frames[cam], pil)
         except FrameError as err:
             raise ApiError(422, "bad_image", f"{cam}: {err}") from None
     sizes = sorted({f.hw for f in opened.values()})
@@ -96,6 +99,25 @@ def decode_opened(
     return images
 
 
+def decode_taking(
+    opened: dict[str, Opened], todo: deque[str], size: tuple[int, int]
+) -> dict[str, np.ndarray]:
+    """Cameras taken from ``todo`` one at a time and decoded to ``size``, until it is empty ->
+    camera -> uint8 [H, W, 3]. ``todo`` is shared by the threads decoding one request (popleft is
+    atomic); a failure empties it, so that the others stop too."""
+    images = {}
+    while True:
+        try:
+            cam = todo.popleft()
+        except IndexError:
+            return images
+        try:
+            images[cam] = decode_opened(opened, (cam,), size)[0]
+        except BaseException:
+            todo.clear()
+            raise
+
+
 def decode_frames(
     model: ServedModel,
     frames: dict[str, bytes],
@@ -126,30 +148,32 @@ def _timed(fn, *args):
 
 async def decode_in_pool(state: AppState, model: ServedModel, meta: PlanMeta, frames: dict[str, bytes],
                          t0: float) -> tuple[np.ndarray, np.ndarray, float]:  # fmt: skip
-    """The headers read and checked in the decode pool (a PNG's ancillary chunks can take real
-    work to read: never on the event loop), then the six cameras decoded there split over its
-    threads, three and three with two: on an idle server the second core would otherwise sit out
-    the decode. No pool thread ever waits for another's task, so a busy pool cannot deadlock.
-    -> (images uint8 [6, H, W, 3], ego2img [6, 4, 4], the decode work in seconds: the threads'
-    time, not the wait for them)."""
+    """The headers read and checked first: JPEG headers on the event loop (libjpeg-turbo reads six
+    in about 30 us, less than a trip to the pool and back), others in the decode pool (a PNG's
+    ancillary chunks can take real work to read: never on the loop). Then the six cameras decoded
+    by as many pool tasks as it has threads, each taking the next camera left until none is:
+    balanced when frames differ in size or a thread starts late, on an idle server the second
+    core does its share, and no pool thread ever waits for another's task, so a busy pool cannot
+    deadlock. -> (images uint8 [6, H, W, 3], ego2img [6, 4, 4], the decode work in seconds: the
+    threads' time, not the wait for them)."""
     loop = asyncio.get_running_loop()
     budget, left = state.settings.decode_budget_ms / 1e3, remaining_s(state, t0)
-    (opened, ego2img), open_s = await loop.run_in_executor(
-        state.decoding, _timed, open_frames, model, frames, meta, state.decode_rate, budget, left
-    )
+    args = (model, frames, meta, state.decode_rate, budget, left)
+    try:
+        (opened, ego2img), open_s = _timed(open_frames, *args, False)
+    except SlowHeader:
+        (opened, ego2img), open_s = await loop.run_in_executor(state.decoding, _timed, open_frames, *args)
+    todo = deque(CAMERAS)
     n = max(1, min(state.settings.decode_threads, len(CAMERAS)))
-    groups = [CAMERAS[i::n] for i in range(n)]  # camera i in group i % n
-    size = model.image_size
     parts = await asyncio.gather(
-        *(loop.run_in_executor(state.decoding, _timed, decode_opened, opened, g, size) for g in groups),
+        *(loop.run_in_executor(state.decoding, _timed, decode_taking, opened, todo, model.image_size)
+          for _ in range(n)),
         return_exceptions=True,  # every part retrieved, the first failure raised below
-    )
+    )  # fmt: skip
     for part in parts:
         if isinstance(part, BaseException):
             raise part
-    by_cam = {}
-    for g, (imgs, _) in zip(groups, parts, strict=True):
-        by_cam.update(zip(g, imgs, strict=True))
+    by_cam = {cam: img for images, _ in parts for cam, img in images.items()}
     return np.stack([by_cam[c] for c in CAMERAS]), ego2img, open_s + sum(s for _, s in parts)
 
 

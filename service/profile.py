@@ -1,5 +1,5 @@
 """Where one ``/plan`` request's CPU goes: ``python -m service.profile [--model_dir artifacts]
-[--model tiny] [--runs 200] [--threads 2] [--ort-spin false] [--decode-threads 2] [--spy-rate 200]
+[--model tiny] [--runs 200] [--threads 2] [--ort-spin run] [--decode-threads 2] [--spy-rate 200]
 [--json out.json]``.
 
 Three measurements, one after the other (on two cores they would skew each other):
@@ -43,7 +43,7 @@ from tqdm import tqdm
 from model.world.camera import CAMERAS
 from service import floors
 from service.bench import EXAMPLE, camera_frames, decoded, free_port, start_server
-from service.models import ServedModel
+from service.models import ServedModel, Spin
 from service.schemas import PlanMeta, PlanResponse
 
 # (stage, test on one sampled frame "func (file:line)"). A sample is charged to the stage of the
@@ -53,7 +53,8 @@ RULES = (
     ("inference (ORT)", lambda fn, f: "onnxruntime" in f),
     ("resize", lambda fn, f: fn == "resize" and "PIL" in f),
     ("decode (JPEG)", lambda fn, f: "simplejpeg" in f or "PIL" in f or "service/decode.py" in f
-     or fn in ("decode_in_pool", "open_frames", "decode_opened", "decode_frames")),  # fmt: skip
+     or fn in ("decode_in_pool", "open_frames", "decode_opened", "decode_taking",
+               "decode_frames")),  # fmt: skip
     ("multipart", lambda fn, f: "multipart" in f or "formparsers" in f or fn == "read_multipart"),
     ("stream state", lambda fn, f: "service/streams.py" in f),
     ("feed", lambda fn, f: fn == "feed" and "service/models.py" in f),
@@ -303,9 +304,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--spy-rate", type=int, default=200, help="py-spy samples a second")
     p.add_argument(
         "--ort-spin",
-        choices=("true", "false"),
-        default="false",
-        help="ONNX Runtime's threads busy-wait between runs, alone and in the server",
+        choices=[s.value for s in Spin],
+        default=Spin.RUN.value,
+        help="when ONNX Runtime's threads busy-wait (service.models.Spin), alone and in the server",
     )
     p.add_argument("--decode-threads", type=int, default=2, help="the server's decode pool")
     p.add_argument("--json", type=Path, help="write the figures here too")
@@ -319,7 +320,7 @@ def main(argv: list[str] | None = None) -> int:
     frames = camera_frames()
     body, ctype = floors.multipart_body(frames, meta.model_dump_json(exclude_none=True))
 
-    model = ServedModel(args.model_dir / args.model, args.threads, spin=args.ort_spin == "true")
+    model = ServedModel(args.model_dir / args.model, args.threads, spin=Spin(args.ort_spin))
     floor_of, server_decode, rhythm_ms = measure_floors(model, frames, body, ctype, meta, args.runs)
     echo = echo_floor(body, ctype, args.runs)
     floor_of["HTTP + framework"] = {"wall_ms": echo["p50_ms"], "cpu_ms": echo["cpu_ms"]}

@@ -9,8 +9,10 @@ from __future__ import annotations
 import socket
 from pathlib import Path
 
-from pydantic import Field, SecretStr
+from pydantic import Field, SecretStr, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
+
+from service.models import Spin
 
 
 class Settings(BaseSettings):
@@ -26,10 +28,11 @@ class Settings(BaseSettings):
     )  # fmt: skip
     port: int = Field(8000, ge=0, le=65535, description="bind port (0: any free port)")
     ort_threads: int = Field(2, ge=1, le=64, description="ONNX Runtime intra-op threads per session")
-    ort_spin: bool = Field(
-        False, description="ONNX Runtime's intra-op threads busy-wait for work after each run (its own "
-        "default): a little lower latency alone, but the spin holds the core decoding needs and cost "
-        "a third more CPU per /plan request (python -m service.profile --ort-spin true|false)"
+    ort_spin: Spin = Field(
+        Spin.RUN, description="when ONNX Runtime's intra-op threads busy-wait for work: off (they sleep, "
+        "and each parallel section wakes them), run (within a run, asleep once it returns), always (its "
+        "own default: after each run too, holding the core decoding needs; a third more CPU per /plan "
+        "request). python -m service.profile --ort-spin off|run|always measures them"
     )  # fmt: skip
     int8: bool = Field(False, description="serve each model's int8 graph (make quantize-NAME)")
     decode_threads: int = Field(2, ge=1, le=64, description="threads decoding camera frames (one per core)")
@@ -75,3 +78,12 @@ class Settings(BaseSettings):
     frame_cache: int = Field(
         64, ge=0, le=100_000, description="recent /plan frames kept for /ask's frame_ref (with --ask true)"
     )
+
+    @field_validator("ort_spin", mode="before")
+    @classmethod
+    def _spin_from_bool(cls, value):
+        """``true`` / ``false``, from when the setting was on or off: ONNX Runtime's default, or off."""
+        flag = str(value).lower()
+        if flag in ("true", "1", "false", "0"):
+            return Spin.ALWAYS if flag in ("true", "1") else Spin.OFF
+        return value

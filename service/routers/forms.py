@@ -11,8 +11,8 @@ from typing import TypeVar
 
 from fastapi import Request
 from pydantic import BaseModel, ValidationError
-from starlette.datastructures import UploadFile
 
+from service import multipart
 from service.planning import check_cameras
 from service.state import ApiError
 
@@ -24,35 +24,32 @@ def validation_message(err: ValidationError) -> str:
 
 
 async def read_multipart(request: Request, meta_cls: type[Meta], frames_optional: bool = False
-                         ) -> tuple[Meta, dict[str, bytes] | None]:  # fmt: skip
-    """(the ``meta`` part as ``meta_cls``, camera -> bytes); with ``frames_optional`` a body with
-    no camera part gives None (an /ask about a ``frame_ref``)."""
-    form = await request.form(max_files=16, max_fields=16, max_part_size=16 * 1024 * 1024)
-    if "meta" not in form:
-        raise ApiError(422, "missing_meta", "multipart body needs a 'meta' part (JSON)")
-    raw_meta = form.getlist("meta")
-    if len(raw_meta) != 1:
-        raise ApiError(422, "bad_meta", "send exactly one 'meta' part")
-    meta_value = raw_meta[0]
-    if isinstance(meta_value, UploadFile):
-        meta_value = (await meta_value.read()).decode("utf-8", "replace")
+                         ) -> tuple[Meta, dict[str, memoryview] | None]:  # fmt: skip
+    """(the ``meta`` part as ``meta_cls``, camera -> its bytes, a view of the body); with
+    ``frames_optional`` a body with no camera part gives None (an /ask about a ``frame_ref``)."""
     try:
-        meta = meta_cls.model_validate(json.loads(meta_value))
+        parts = multipart.parse(await request.body(), request.headers.get("content-type", ""))
+    except multipart.MultipartError as err:
+        raise ApiError(400, "bad_multipart", str(err)) from None
+    metas = [p for p in parts if p.name == "meta"]
+    if not metas:
+        raise ApiError(422, "missing_meta", "multipart body needs a 'meta' part (JSON)")
+    if len(metas) != 1:
+        raise ApiError(422, "bad_meta", "send exactly one 'meta' part")
+    try:
+        meta = meta_cls.model_validate(json.loads(bytes(metas[0].data).decode("utf-8", "replace")))
     except json.JSONDecodeError as err:
         raise ApiError(422, "bad_meta", f"meta is not JSON: {err}") from None
     except ValidationError as err:
         raise ApiError(422, "bad_meta", validation_message(err)) from None
-    names = [k for k, _ in form.multi_items() if k != "meta"]  # multi_items: duplicates show
-    if frames_optional and not names:
+    cameras = [p for p in parts if p.name != "meta"]
+    if frames_optional and not cameras:
         return meta, None
-    check_cameras(names)
-    frames = {}
-    for name in (k for k in form if k != "meta"):
-        part = form[name]
-        if not isinstance(part, UploadFile):
-            raise ApiError(422, "bad_image", f"{name} must be a file part (JPEG or PNG)")
-        frames[name] = await part.read()
-    return meta, frames
+    check_cameras([p.name for p in cameras])
+    for part in cameras:
+        if part.filename is None:
+            raise ApiError(422, "bad_image", f"{part.name} must be a file part (JPEG or PNG)")
+    return meta, {p.name: p.data for p in cameras}
 
 
 def b64_frames(images: dict[str, str]) -> dict[str, bytes]:

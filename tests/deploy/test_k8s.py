@@ -245,9 +245,10 @@ def test_runs_as_the_images_user_on_a_read_only_root(where):
     assert mount["mountPath"] == "/tmp" and not mount.get("readOnly") and "emptyDir" in volume
 
 
-def test_uploads_over_a_megabyte_need_a_writable_temp_dir(tmp_path, monkeypatch):
-    """Why /tmp is an emptyDir: the service's multipart reader spills parts over 1 MB to a temp
-    file, so on a read-only root without it a large upload fails."""
+def test_uploads_of_any_admitted_size_need_no_temp_dir(tmp_path, monkeypatch):
+    """The multipart reader slices parts from the body the intake holds in memory (bounded by
+    ``max_body_mb``), so unlike Starlette's spooled uploads a large part needs no temp file: on a
+    read-only root with no temp dir, 2 MB parts are read whole."""
     app = FastAPI()
 
     @app.post("/plan")
@@ -261,9 +262,7 @@ def test_uploads_over_a_megabyte_need_a_writable_temp_dir(tmp_path, monkeypatch)
             return client.post("/plan", data={"meta": '{"command": "straight"}'}, files=files)
 
     monkeypatch.setattr(tempfile, "tempdir", str(tmp_path / "read-only-root"))  # does not exist
-    assert post(100_000).status_code == 200  # camera JPEGs are ~100 KB: held in memory
-    assert post(2_000_000).status_code == 500  # a 2 MB part needs a file, and there is nowhere to put it
-    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    assert post(100_000).json() == {"bytes": 100_000 * len(CAMERAS)}
     assert post(2_000_000).json() == {"bytes": 2_000_000 * len(CAMERAS)}
 
 

@@ -138,9 +138,10 @@ def test_a_jpeg_header_past_the_bounds_is_refused_before_decoding():
 
 
 def test_the_pool_split_decodes_what_one_thread_does_and_names_a_bad_camera(scene_jpegs):
-    """decode_in_pool splits the six cameras over the decode threads: the same images as one
-    thread decoding them in order, and a corrupt frame in the second thread's share still gets
-    422 naming its camera."""
+    """decode_in_pool's tasks take the cameras in turn from one queue: the same images as one
+    thread decoding them in order, for JPEGs (headers read on the loop) and PNGs among them
+    (headers read in the pool), and a corrupt frame, whichever task takes it, gets 422 naming
+    its camera."""
     import asyncio
     import time
     from concurrent.futures import ThreadPoolExecutor
@@ -154,16 +155,60 @@ def test_the_pool_split_decodes_what_one_thread_does_and_names_a_bad_camera(scen
 
     model = SimpleNamespace(image_size=(96, 160))  # all open_frames and the decoders read of a model
     meta = PlanMeta(command="left")
+    some_png = dict(scene_jpegs[0])
+    some_png[CAMERAS[4]] = _encode(np.asarray(Image.open(io.BytesIO(some_png[CAMERAS[4]]))), "PNG")
     with ThreadPoolExecutor(2) as pool:
         state = SimpleNamespace(settings=Settings(decode_threads=2), decoding=pool, decode_rate=DecodeRate())
-        split = decode_in_pool(state, model, meta, scene_jpegs[0], time.perf_counter())
-        images, ego2img, work_s = asyncio.run(split)
-        ref_images, ref_e2i = decode_frames(model, scene_jpegs[0], meta)
-        np.testing.assert_array_equal(images, ref_images)
-        np.testing.assert_array_equal(ego2img, ref_e2i)
-        assert images.shape == (6, 96, 160, 3) and work_s > 0
-        broken = dict(scene_jpegs[0])
-        broken[CAMERAS[1]] = broken[CAMERAS[1]][:200]  # camera 1: the second thread's share
-        with pytest.raises(ApiError) as err:
-            asyncio.run(decode_in_pool(state, model, meta, broken, time.perf_counter()))
-        assert err.value.status == 422 and CAMERAS[1] in err.value.message
+        for frames in (scene_jpegs[0], some_png):
+            split = decode_in_pool(state, model, meta, frames, time.perf_counter())
+            images, ego2img, work_s = asyncio.run(split)
+            ref_images, ref_e2i = decode_frames(model, frames, meta)
+            np.testing.assert_array_equal(images, ref_images)
+            np.testing.assert_array_equal(ego2img, ref_e2i)
+            assert images.shape == (6, 96, 160, 3) and work_s > 0
+        for cam in (CAMERAS[1], CAMERAS[5]):
+            broken = dict(scene_jpegs[0])
+            broken[cam] = broken[cam][:200]
+            with pytest.raises(ApiError) as err:
+                asyncio.run(decode_in_pool(state, model, meta, broken, time.perf_counter()))
+            assert err.value.status == 422 and cam in err.value.message
+
+
+def test_a_failed_camera_empties_the_shared_queue(scene_jpegs):
+    """The other tasks of that request stop taking cameras: no decoding for a request already lost."""
+    from collections import deque
+
+    from model.world.camera import CAMERAS
+    from service.planning import decode_taking
+    from service.state import ApiError
+
+    opened = {c: Opened(scene_jpegs[0][c]) for c in CAMERAS}
+    whole = scene_jpegs[0][CAMERAS[0]]
+    opened[CAMERAS[0]] = Opened(whole[: len(whole) // 2])  # its header reads; its pixels do not
+    todo = deque(CAMERAS)
+    with pytest.raises(ApiError):
+        decode_taking(opened, todo, (96, 160))
+    assert not todo
+    assert set(decode_taking(opened, deque(CAMERAS[1:]), (96, 160))) == set(CAMERAS[1:])
+
+
+def test_only_libjpeg_turbo_headers_are_read_without_pil(camera_frame):
+    """Opened(..., pil=False), as the event loop calls it: a YCbCr camera JPEG opens; a PNG, a CMYK
+    JPEG (headers PIL must read) or a file over LOOP_HEADER_BYTES raise SlowHeader; bad bytes are
+    still a FrameError."""
+    from service.decode import SlowHeader
+
+    assert Opened(_encode(camera_frame, "JPEG"), pil=False).hw == (900, 1600)
+    cmyk = io.BytesIO()
+    Image.fromarray(camera_frame).convert("CMYK").save(cmyk, format="JPEG")
+    for data in (_encode(camera_frame, "PNG"), cmyk.getvalue()):
+        with pytest.raises(SlowHeader):
+            Opened(data, pil=False)
+    with pytest.raises(FrameError):
+        Opened(b"not an image", pil=False)
+    # a JPEG padded with 1 MB of comment markers, which libjpeg-turbo walks one by one: not on the loop
+    small = _encode(camera_frame[:16, :16].copy(), "JPEG")
+    crafted = small[:2] + b"\xff\xfe\x00\x02" * (1 << 18) + small[2:]
+    with pytest.raises(SlowHeader):
+        Opened(crafted, pil=False)
+    assert Opened(crafted).hw == (16, 16)  # in the pool it opens as before

@@ -114,10 +114,11 @@ spec:
             capabilities:
               drop: ["ALL"]
           volumeMounts:
-            # the one place it writes: multipart parts over 1 MB spill from memory to a temp file
-            # (Starlette's spooled uploads). Nothing else at runtime (traced: loading, warm-up,
-            # /plan, /metrics, the drain), given the image's ENV: PYTHONDONTWRITEBYTECODE, and
-            # ORT_DISABLE_TELEMETRY, without which ONNX Runtime tries ~/.cache/Microsoft
+            # a writable temp dir for what a library may ask of tempfile; the service itself
+            # writes nothing at runtime (multipart parts are slices of the body in memory;
+            # traced: loading, warm-up, /plan, /metrics, the drain), given the image's ENV:
+            # PYTHONDONTWRITEBYTECODE, and ORT_DISABLE_TELEMETRY, without which ONNX Runtime
+            # tries ~/.cache/Microsoft
             - name: tmp
               mountPath: /tmp
       volumes:

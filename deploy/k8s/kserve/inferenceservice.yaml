@@ -89,7 +89,7 @@ spec:
           capabilities:
             drop: ["ALL"]
         volumeMounts:
-          - name: tmp  # spooled uploads (base/deployment.yaml says why)
+          - name: tmp  # a writable temp dir (base/deployment.yaml says why)
             mountPath: /tmp
     volumes:
       - name: tmp
