@@ -1,6 +1,6 @@
 """Where one ``/plan`` request's CPU goes: ``python -m service.profile [--model_dir artifacts]
 [--model tiny] [--runs 200] [--threads 2] [--ort-spin run] [--decode-threads 2] [--spy-rate 200]
-[--json out.json]``.
+[--clients 1] [--json out.json]``.
 
 Three measurements, one after the other (on two cores they would skew each other):
 1. each stage's floor alone, in this process (``service.floors``): wall p50 and CPU per call;
@@ -10,8 +10,10 @@ Three measurements, one after the other (on two cores they would skew each other
    that reads the process from outside, so the server runs unmodified; its own CPU on the other
    core still slows the server, which is why the bars do not use that run). Each thread's CPU
    over the sampled run is read exactly from ``/proc`` and split over the stages in proportion to
-   that thread's samples (a sample is charged to the innermost stage its stack is in); a thread
-   the sampler never sees has no Python frames: ONNX Runtime's pool;
+   that thread's samples (``service.sampling``: a sample is charged to the innermost stage its
+   stack is in; a thread the sampler never sees has no Python frames: ONNX Runtime's pool). With
+   ``--clients K`` the sampled run has K clients whose requests overlap: the server saturated,
+   each stage's CPU under load beside the same floors;
    the unsampled run also times the JPEG and ORT floors after each request (the third of three
    calls back to back, so warm), while the server idles, so that the bars compare request and
    floors on the same host minute (this shared host's speed drifts by half within minutes).
@@ -25,16 +27,15 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import re
 import shutil
 import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
-from collections import Counter
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -44,115 +45,8 @@ from model.world.camera import CAMERAS
 from service import floors
 from service.bench import EXAMPLE, camera_frames, decoded, free_port, start_server
 from service.models import ServedModel, Spin
+from service.sampling import NATIVE, OTHER, RULES, charge, cpu_s, read_raw, thread_cpu
 from service.schemas import PlanMeta, PlanResponse
-
-# (stage, test on one sampled frame "func (file:line)"). A sample is charged to the stage of the
-# innermost frame that passes a test before the last; only a stack with none is the framework's
-# (so starlette reading the body inside read_multipart is the multipart stage's)
-RULES = (
-    ("inference (ORT)", lambda fn, f: "onnxruntime" in f),
-    ("resize", lambda fn, f: fn == "resize" and "PIL" in f),
-    ("decode (JPEG)", lambda fn, f: "simplejpeg" in f or "PIL" in f or "service/decode.py" in f
-     or fn in ("decode_in_pool", "open_frames", "decode_opened", "decode_taking",
-               "decode_frames")),  # fmt: skip
-    ("multipart", lambda fn, f: "multipart" in f or "formparsers" in f or fn == "read_multipart"),
-    ("stream state", lambda fn, f: "service/streams.py" in f),
-    ("feed", lambda fn, f: fn == "feed" and "service/models.py" in f),
-    ("batcher", lambda fn, f: "service/batcher.py" in f or fn == "_decode_and_run"),  # the glue to it
-    ("metrics", lambda fn, f: "prometheus_client" in f or "service/metrics.py" in f),
-    ("response (build, JSON)", lambda fn, f: "pydantic" in f or "json" in f or "responses.py" in f
-     or "model/postprocess" in f or fn in ("serialize_response", "jsonable_encoder", "plan")),  # fmt: skip
-    ("HTTP + framework", lambda fn, f: any(k in f for k in ("uvicorn", "httptools", "starlette", "fastapi",
-                                                            "asyncio", "uvloop", "anyio", "service/"))),
-)  # fmt: skip
-OTHER, NATIVE = "other Python", "native threads (ORT's pool)"
-
-
-def stage_of(stack: list[str]) -> str:
-    """The stage a sampled stack (root first, frames as py-spy writes them) is charged to."""
-    # py-spy names methods Class.method: the tests look at the function's own name
-    frames = [(fn.rpartition(".")[2], where) for fn, _, where in (f.partition(" (") for f in reversed(stack))]
-    for rules in (RULES[:-1], RULES[-1:]):
-        for fn, where in frames:
-            for stage, test in rules:
-                if test(fn, where):
-                    return stage
-    return OTHER
-
-
-THREAD = re.compile(r"^thread \((\d+)\)(?:: (.*))?$")  # py-spy --threads: "thread (TID): name"
-
-
-@dataclass
-class Sampled:
-    """One thread's samples: its Python name, samples per stage, per (stage, innermost frame)."""
-
-    name: str
-    stages: Counter = field(default_factory=Counter)
-    leaves: Counter = field(default_factory=Counter)
-
-
-def read_raw(text: str) -> dict[int, Sampled]:
-    """py-spy's ``--format raw --threads`` (``thread (TID): name;frame;... count``, a line a
-    stack) -> the sampled threads by OS thread id."""
-    threads: dict[int, Sampled] = {}
-    for line in text.splitlines():
-        stack, _, count = line.rpartition(" ")
-        frames = stack.split(";")
-        head = THREAD.match(frames[0])
-        if head is None or not count.isdigit() or len(frames) < 2:
-            continue
-        t = threads.setdefault(int(head[1]), Sampled(head[2] or "?"))
-        stage = stage_of(frames[1:])
-        t.stages[stage] += int(count)
-        t.leaves[stage, frames[-1]] += int(count)
-    return threads
-
-
-def cpu_s(pid: int) -> float:
-    """User + system CPU seconds of a process, all its threads, from /proc."""
-    fields = Path(f"/proc/{pid}/stat").read_text().rpartition(")")[2].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-
-
-def thread_cpu(pid: int) -> dict[int, float]:
-    """CPU seconds (user + system) of each thread of a process, by OS thread id, from /proc."""
-    out = {}
-    for task in Path(f"/proc/{pid}/task").iterdir():
-        try:
-            fields = (task / "stat").read_text().rpartition(")")[2].split()
-        except OSError:  # it ended between the listing and the read
-            continue
-        out[int(task.name)] = (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-    return out
-
-
-def charge(cpu_ms: dict[int, float], sampled: dict[int, Sampled]) -> dict:
-    """Each thread's CPU (exact, from /proc) split over stages in proportion to its samples; a
-    thread the sampler never saw is native (ONNX Runtime's pool: no Python frames to sample).
-    -> {"stages_ms", "threads_ms" (by role: the Python name less its pool index), "top_frames"
-    (overall), "thread_frames" (role -> its top frames)}."""
-    stages, roles, leaves, by_role = Counter(), Counter(), Counter(), {}
-    for tid, ms in cpu_ms.items():
-        t = sampled.get(tid)
-        total = sum(t.stages.values()) if t else 0
-        if not total:
-            stages[NATIVE] += ms
-            roles[NATIVE] += ms
-            continue
-        role = re.sub(r"_\d+$", "", t.name)
-        roles[role] += ms
-        for stage, n in t.stages.items():
-            stages[stage] += ms * n / total
-        for key, n in t.leaves.items():
-            leaves[key] += ms * n / total
-            by_role.setdefault(role, Counter())[key] += ms * n / total
-
-    def top(c: Counter, k: int) -> list[dict]:
-        return [{"stage": st, "frame": fr, "ms": ms} for (st, fr), ms in c.most_common(k)]
-
-    return {"stages_ms": dict(stages), "threads_ms": dict(roles), "top_frames": top(leaves, 12),
-            "thread_frames": {role: top(c, 6) for role, c in by_role.items()}}  # fmt: skip
 
 
 def floor(fn, runs: int, warmup: int = 3) -> dict:
@@ -221,9 +115,53 @@ def echo_floor(body: bytes, ctype: str, runs: int) -> dict:
         proc.wait(10)
 
 
-def spied(url: str, pid: int, body: bytes, ctype: str, model: str, runs: int, rate: int) -> dict:
-    """``post_loop`` against dima-serve with py-spy sampling it: adds CPU ms per request by stage,
-    by thread role, and the innermost frames that take the most."""
+def load_loop(url: str, path: str, body: bytes, ctype: str, runs: int, pid: int, clients: int) -> dict:
+    """``clients`` clients (threads, a connection each) posting ``body`` back to back until
+    ``runs`` requests are answered: the server saturated, its requests overlapping. The figures of
+    ``post_loop``, and the rate the server kept up."""
+    import httpx
+
+    times, timing, batches, lock, left = [], [], [], threading.Lock(), [runs]
+
+    def client() -> None:
+        with httpx.Client(base_url=url, timeout=30, headers={"content-type": ctype}) as http:
+            http.post(path, content=body).raise_for_status()  # its connection, warm
+            barrier.wait()
+            while True:
+                with lock:
+                    if left[0] <= 0:
+                        return
+                    left[0] -= 1
+                t = time.perf_counter()
+                r = http.post(path, content=body)
+                if r.status_code != 200:
+                    raise RuntimeError(f"{path} answered {r.status_code}: {r.text[:300]}")
+                js = r.json()
+                with lock:
+                    times.append(time.perf_counter() - t)
+                    timing.append(js["timing"])
+                    batches.append(js["batch_size"])
+
+    barrier = threading.Barrier(clients + 1)
+    with ThreadPoolExecutor(clients) as pool:
+        done = [pool.submit(client) for _ in range(clients)]
+        barrier.wait()
+        c, threads, t0 = cpu_s(pid), thread_cpu(pid), time.perf_counter()
+        for f in done:
+            f.result()
+        wall, cpu, after = time.perf_counter() - t0, cpu_s(pid) - c, thread_cpu(pid)
+    per_thread = {tid: (v - threads.get(tid, 0.0)) / runs * 1e3 for tid, v in after.items()}
+    return {"p50_ms": float(np.median(times) * 1e3), "cpu_ms": cpu / runs * 1e3, "rate": runs / wall,
+            "mean_batch": float(np.mean(batches)),
+            "server_ms": {k: float(np.median([t[k] for t in timing])) for k in timing[0]},
+            "thread_cpu_ms": per_thread}  # fmt: skip
+
+
+def spied(url: str, pid: int, body: bytes, ctype: str, model: str, runs: int, rate: int,
+          clients: int = 1) -> dict:  # fmt: skip
+    """``post_loop`` (or ``load_loop`` for more than one client) against dima-serve with py-spy
+    sampling it: adds CPU ms per request by stage, by thread role, and the innermost frames that
+    take the most."""
     spy = shutil.which("py-spy") or str(Path(sys.executable).with_name("py-spy"))
     with tempfile.TemporaryDirectory() as tmp:
         raw = Path(tmp) / "raw.txt"
@@ -234,7 +172,11 @@ def spied(url: str, pid: int, body: bytes, ctype: str, model: str, runs: int, ra
         if sampler.poll() is not None:
             raise RuntimeError(f"py-spy could not sample the server: {sampler.stderr.read()[-500:]}")
         try:
-            out = post_loop(url, f"/plan?model={model}", body, ctype, runs, pid, f"/plan {model}")
+            path = f"/plan?model={model}"
+            if clients > 1:
+                out = load_loop(url, path, body, ctype, runs, pid, clients)
+            else:
+                out = post_loop(url, path, body, ctype, runs, pid, f"/plan {model}")
         finally:
             sampler.send_signal(signal.SIGINT)  # py-spy writes what it has on Ctrl-C
             sampler.wait(30)
@@ -309,6 +251,9 @@ def main(argv: list[str] | None = None) -> int:
         help="when ONNX Runtime's threads busy-wait (service.models.Spin), alone and in the server",
     )
     p.add_argument("--decode-threads", type=int, default=2, help="the server's decode pool")
+    p.add_argument("--clients", type=int, default=1,
+                   help="clients in the sampled run: above 1 they overlap, and the stage table is the "
+                   "server's CPU under saturating load (the bars still come from one client)")  # fmt: skip
     p.add_argument("--json", type=Path, help="write the figures here too")
     args = p.parse_args(argv)
     if not (args.model_dir / args.model / "planner.onnx").is_file():
@@ -334,7 +279,7 @@ def main(argv: list[str] | None = None) -> int:
                   "inference (ORT)": lambda: model.session.run(None, feed)}  # fmt: skip
         plain = post_loop(url, path, body, ctype, args.runs, proc.pid, "/plan, floors between", paired)
         plain.pop("thread_cpu_ms")
-        served = spied(url, proc.pid, body, ctype, args.model, args.runs, args.spy_rate)
+        served = spied(url, proc.pid, body, ctype, args.model, args.runs, args.spy_rate, args.clients)
     finally:
         proc.terminate()
         proc.wait(10)
@@ -350,9 +295,11 @@ def main(argv: list[str] | None = None) -> int:
 def report(args, floor_of: dict, server_decode: dict, rhythm_ms: float, echo: dict, served: dict,
            plain: dict) -> None:  # fmt: skip
     stages = served["stages_ms"]
+    load = "" if args.clients == 1 else (f": under load, {served['rate']:.1f} requests/s, mean batch "
+                                         f"{served['mean_batch']:.2f}")  # fmt: skip
     print(f"{os.cpu_count()} CPUs, {args.model}, ONNX Runtime {args.threads} threads, {args.runs} requests, "
-          f"(spin {args.ort_spin}), {args.decode_threads} decode threads, one client, six 1600x900 JPEGs; "
-          f"py-spy at {args.spy_rate} Hz")  # fmt: skip
+          f"(spin {args.ort_spin}), {args.decode_threads} decode threads, six 1600x900 JPEGs; py-spy at "
+          f"{args.spy_rate} Hz, {args.clients} client(s){load}")  # fmt: skip
     print("| stage | server CPU ms/request | floor alone: CPU ms (wall p50 ms) |")
     print("|---|---:|---:|")
     order = [s for s, _ in RULES] + [OTHER, NATIVE]

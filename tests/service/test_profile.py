@@ -12,7 +12,8 @@ from model.world.camera import CAMERAS
 from service import floors
 from service.bench import camera_frames
 from service.decode import Opened
-from service.profile import NATIVE, OTHER, charge, main, read_raw, stage_of
+from service.profile import main
+from service.sampling import NATIVE, OTHER, charge, read_raw, stage_of
 
 ORT = "run (onnxruntime/capi/onnxruntime_inference_collection.py:266)"
 POOL = "_worker (concurrent/futures/thread.py:83);run (concurrent/futures/thread.py:58)"
@@ -113,13 +114,15 @@ def py_spy_attaches() -> str | None:
         child.wait()
 
 
-def test_profile_runs_against_a_real_server_sampled_by_py_spy(model_repo, tmp_path, capsys):
+@pytest.mark.parametrize("clients", [1, 3])
+def test_profile_runs_against_a_real_server_sampled_by_py_spy(model_repo, tmp_path, capsys, clients):
+    """One client (the bars' conditions), and three whose requests overlap (the server under load)."""
     why = py_spy_attaches()
     if why is not None:  # the host forbids ptrace: nothing here can sample a process from outside
         pytest.skip(f"py-spy cannot attach on this host: {why}")
     out = tmp_path / "profile.json"
     assert main(["--model_dir", str(model_repo), "--model", "tiny", "--runs", "20", "--threads", "1",
-                 "--json", str(out)]) == 0  # fmt: skip
+                 "--clients", str(clients), "--json", str(out)]) == 0  # fmt: skip
     got = json.loads(out.read_text())
     served, stages = got["served"], got["served"]["stages_ms"]
     assert served["cpu_ms"] > 0 and served["p50_ms"] > 0 and served["server_ms"]["inference_ms"] > 0
@@ -139,6 +142,8 @@ def test_profile_runs_against_a_real_server_sampled_by_py_spy(model_repo, tmp_pa
     assert served["top_frames"] and all(t["stage"] in stages for t in served["top_frames"])
     printed = capsys.readouterr().out
     assert "| decode (JPEG) |" in printed and "bar: /plan p50" in printed
+    if clients > 1:  # every request answered, at a rate the report states
+        assert served["rate"] > 0 and f"{clients} client(s): under load" in printed
 
 
 def test_refuses_a_repository_without_the_model(tmp_path, capsys):
