@@ -34,7 +34,8 @@ class FrameError(ValueError):
 
 
 class SlowHeader(Exception):
-    """The frame's header needs PIL to read (a PNG, a JPEG libjpeg-turbo does not convert)."""
+    """Reading the frame's header may take real work: PIL must read it (a PNG, a JPEG libjpeg-turbo
+    does not convert), or the file is over ``LOOP_HEADER_BYTES``."""
 
 
 def sniff(data: bytes | memoryview) -> str:
@@ -48,13 +49,13 @@ def sniff(data: bytes | memoryview) -> str:
 class Opened:
     """A frame whose header is read and checked, not yet decoded."""
 
-    def __init__(self, data: bytes | memoryview, pil: bool = True):
-        """``pil=False``: raise SlowHeader rather than have PIL read the header, or read one of a
-        file over ``LOOP_HEADER_BYTES``. libjpeg-turbo reads a camera JPEG's in microseconds, so
-        that much may run on the event loop; PIL reading a PNG's chunks (or a JPEG's markers, in
-        Python) takes work a crafted file can make large."""
+    def __init__(self, data: bytes | memoryview, slow_ok: bool = True):
+        """``slow_ok=False``: raise SlowHeader rather than read a header that may take real work:
+        one PIL must read, or one of a file over ``LOOP_HEADER_BYTES``. libjpeg-turbo reads a
+        camera JPEG's in microseconds, so that much may run on the event loop; PIL reading a PNG's
+        chunks (or a JPEG's markers, in Python) takes work a crafted file can make large."""
         self.kind, self.data = sniff(data), data
-        if not pil and len(data) > LOOP_HEADER_BYTES:
+        if not slow_ok and len(data) > LOOP_HEADER_BYTES:
             raise SlowHeader
         self.img: Image.Image | None = None  # opened by PIL: a PNG, or a JPEG libjpeg-turbo won't convert
         space = None
@@ -64,7 +65,7 @@ class Opened:
             except ValueError as err:
                 raise FrameError(f"corrupt JPEG image: {err}") from None
         if space not in _TURBO_SPACES:
-            if not pil:
+            if not slow_ok:
                 raise SlowHeader
             h, w = self._open_pil()
         if not (0 < w <= MAX_SIDE and 0 < h <= MAX_SIDE and w * h <= MAX_PIXELS):

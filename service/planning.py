@@ -55,17 +55,17 @@ def open_frames(
     rate: DecodeRate | None = None,
     budget_s: float = math.inf,
     left_s: float = math.inf,
-    pil: bool = True,
+    slow_ok: bool = True,
 ) -> tuple[dict[str, Opened], np.ndarray]:
     """The six frames' headers, read and checked before any pixel is decoded -> (camera -> its
     opened frame, ego2img [6, 4, 4] scaled to the model's size). Frames whose declared pixels would
     take longer than ``budget_s`` to decode are refused (422), and ones that would not decode in
-    the ``left_s`` the request has left get 504. ``pil=False``: SlowHeader for a header only PIL
-    reads (``Opened``)."""
+    the ``left_s`` the request has left get 504. ``slow_ok=False``: SlowHeader for a header that
+    may take real work to read (``Opened``)."""
     opened = {}
     for cam in CAMERAS:
         try:
-            opened[cam] = Opened(frames[cam], pil)
+            opened[cam] = Opened(frames[cam], slow_ok)
         except FrameError as err:
             raise ApiError(422, "bad_image", f"{cam}: {err}") from None
     sizes = sorted({f.hw for f in opened.values()})
@@ -160,7 +160,7 @@ async def decode_in_pool(state: AppState, model: ServedModel, meta: PlanMeta, fr
     budget, left = state.settings.decode_budget_ms / 1e3, remaining_s(state, t0)
     args = (model, frames, meta, state.decode_rate, budget, left)
     try:
-        (opened, ego2img), open_s = _timed(open_frames, *args, False)
+        (opened, ego2img), open_s = _timed(functools.partial(open_frames, slow_ok=False), *args)
     except SlowHeader:
         (opened, ego2img), open_s = await loop.run_in_executor(state.decoding, _timed, open_frames, *args)
     todo = deque(CAMERAS)

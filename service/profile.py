@@ -57,12 +57,28 @@ def floor(fn, runs: int, warmup: int = 3) -> dict:
     return {"wall_ms": float(np.median(times) * 1e3), "cpu_ms": cpu * 1e3}
 
 
+def _post(client, path: str, body: bytes) -> dict:
+    r = client.post(path, content=body)
+    if r.status_code != 200:
+        raise RuntimeError(f"{path} answered {r.status_code}: {r.text[:300]}")
+    return r.json()
+
+
+def _figures(times: list[float], timing: list[dict], runs: int, cpu_s_used: float, before: dict, after: dict
+             ) -> dict:  # fmt: skip
+    """Client p50 ms, server CPU ms per request (all of it and by thread id), the server's timing
+    medians when it sends them."""
+    per_thread = {tid: (v - before.get(tid, 0.0)) / runs * 1e3 for tid, v in after.items()}
+    med = {k: float(np.median([t[k] for t in timing])) for k in timing[0]} if timing else None
+    return {"p50_ms": float(np.median(times) * 1e3), "cpu_ms": cpu_s_used / runs * 1e3, "server_ms": med,
+            "thread_cpu_ms": per_thread}  # fmt: skip
+
+
 def post_loop(url: str, path: str, body: bytes, ctype: str, runs: int, pid: int, label: str,
               between: dict[str, Callable[[], object]] | None = None) -> dict:  # fmt: skip
-    """One client posting ``body`` ``runs`` times in sequence: client p50 ms, server CPU ms per
-    request, and the server's timing medians when it sends them. ``between``: floors run after
-    each request while the server idles, so that they meet the same host as the requests (this
-    shared host's speed drifts within a minute); each is run three times back to back and the
+    """One client posting ``body`` ``runs`` times in sequence: ``_figures``. ``between``: floors
+    run after each request while the server idles, so that they meet the same host as the requests
+    (this shared host's speed drifts within a minute); each is run three times back to back and the
     third is timed, so it is warm as a floor is; their p50 ms come back as ``between_ms``."""
     import httpx
 
@@ -70,28 +86,24 @@ def post_loop(url: str, path: str, body: bytes, ctype: str, runs: int, pid: int,
     times, timing, paired = [], [], {name: [] for name in between}
     with httpx.Client(base_url=url, timeout=30, headers={"content-type": ctype}) as client:
         for _ in range(5):  # warm the connection and the caches
-            client.post(path, content=body).raise_for_status()
-        c, threads = cpu_s(pid), thread_cpu(pid)
+            _post(client, path, body)
+        c, before = cpu_s(pid), thread_cpu(pid)
         for _ in tqdm(range(runs), desc=label, unit="req", leave=False):
             t = time.perf_counter()
-            r = client.post(path, content=body)
+            js = _post(client, path, body)
             times.append(time.perf_counter() - t)
-            if r.status_code != 200:
-                raise RuntimeError(f"{path} answered {r.status_code}: {r.text[:300]}")
-            if "timing" in (js := r.json()):
+            if "timing" in js:
                 timing.append(js["timing"])
             for name, fn in between.items():
                 fn(), fn()
                 t = time.perf_counter()
                 fn()
                 paired[name].append(time.perf_counter() - t)
-        cpu = (cpu_s(pid) - c) / runs
+        cpu = cpu_s(pid) - c
         after = thread_cpu(pid)
-    per_thread = {tid: (v - threads.get(tid, 0.0)) / runs * 1e3 for tid, v in after.items()}
-    med = {k: float(np.median([t[k] for t in timing])) for k in timing[0]} if timing else None
-    return {"p50_ms": float(np.median(times) * 1e3), "cpu_ms": cpu * 1e3, "server_ms": med,
-            "thread_cpu_ms": per_thread,
-            "between_ms": {k: float(np.median(v) * 1e3) for k, v in paired.items()}}  # fmt: skip
+    return _figures(times, timing, runs, cpu, before, after) | {
+        "between_ms": {k: float(np.median(v) * 1e3) for k, v in paired.items()}
+    }
 
 
 def echo_floor(body: bytes, ctype: str, runs: int) -> dict:
@@ -116,45 +128,38 @@ def echo_floor(body: bytes, ctype: str, runs: int) -> dict:
 
 
 def load_loop(url: str, path: str, body: bytes, ctype: str, runs: int, pid: int, clients: int) -> dict:
-    """``clients`` clients (threads, a connection each) posting ``body`` back to back until
-    ``runs`` requests are answered: the server saturated, its requests overlapping. The figures of
-    ``post_loop``, and the rate the server kept up."""
+    """``clients`` clients (threads, a connection each) posting ``body`` back to back, ``runs``
+    requests between them: the server saturated, its requests overlapping. ``_figures``, the
+    rate the server kept up and the mean batch it ran."""
     import httpx
 
-    times, timing, batches, lock, left = [], [], [], threading.Lock(), [runs]
+    start = threading.Barrier(clients + 1)  # the CPU is read once every connection is warm
 
-    def client() -> None:
+    def client(n: int) -> list[tuple[float, dict]]:
         with httpx.Client(base_url=url, timeout=30, headers={"content-type": ctype}) as http:
-            http.post(path, content=body).raise_for_status()  # its connection, warm
-            barrier.wait()
-            while True:
-                with lock:
-                    if left[0] <= 0:
-                        return
-                    left[0] -= 1
+            try:
+                _post(http, path, body)  # its connection, warm
+            finally:  # a client that failed still arrives: the others are not left waiting
+                start.wait()
+            answered = []
+            for _ in range(n):
                 t = time.perf_counter()
-                r = http.post(path, content=body)
-                if r.status_code != 200:
-                    raise RuntimeError(f"{path} answered {r.status_code}: {r.text[:300]}")
-                js = r.json()
-                with lock:
-                    times.append(time.perf_counter() - t)
-                    timing.append(js["timing"])
-                    batches.append(js["batch_size"])
+                js = _post(http, path, body)
+                answered.append((time.perf_counter() - t, js))
+            return answered
 
-    barrier = threading.Barrier(clients + 1)
+    shares = [runs // clients + (i < runs % clients) for i in range(clients)]
     with ThreadPoolExecutor(clients) as pool:
-        done = [pool.submit(client) for _ in range(clients)]
-        barrier.wait()
-        c, threads, t0 = cpu_s(pid), thread_cpu(pid), time.perf_counter()
-        for f in done:
-            f.result()
+        done = [pool.submit(client, n) for n in shares]
+        start.wait()
+        c, before, t0 = cpu_s(pid), thread_cpu(pid), time.perf_counter()
+        answered = [a for f in done for a in f.result()]
         wall, cpu, after = time.perf_counter() - t0, cpu_s(pid) - c, thread_cpu(pid)
-    per_thread = {tid: (v - threads.get(tid, 0.0)) / runs * 1e3 for tid, v in after.items()}
-    return {"p50_ms": float(np.median(times) * 1e3), "cpu_ms": cpu / runs * 1e3, "rate": runs / wall,
-            "mean_batch": float(np.mean(batches)),
-            "server_ms": {k: float(np.median([t[k] for t in timing])) for k in timing[0]},
-            "thread_cpu_ms": per_thread}  # fmt: skip
+    times, replies = [t for t, _ in answered], [js for _, js in answered]
+    return _figures(times, [js["timing"] for js in replies], runs, cpu, before, after) | {
+        "rate": runs / wall,
+        "mean_batch": float(np.mean([js["batch_size"] for js in replies])),
+    }
 
 
 def spied(url: str, pid: int, body: bytes, ctype: str, model: str, runs: int, rate: int,

@@ -192,23 +192,23 @@ def test_a_failed_camera_empties_the_shared_queue(scene_jpegs):
     assert set(decode_taking(opened, deque(CAMERAS[1:]), (96, 160))) == set(CAMERAS[1:])
 
 
-def test_only_libjpeg_turbo_headers_are_read_without_pil(camera_frame):
-    """Opened(..., pil=False), as the event loop calls it: a YCbCr camera JPEG opens; a PNG, a CMYK
+def test_only_libjpeg_turbo_headers_of_camera_size_are_read_when_slow_is_not_ok(camera_frame):
+    """Opened(..., slow_ok=False), as the event loop calls it: a YCbCr camera JPEG opens; a PNG, a CMYK
     JPEG (headers PIL must read) or a file over LOOP_HEADER_BYTES raise SlowHeader; bad bytes are
     still a FrameError."""
     from service.decode import SlowHeader
 
-    assert Opened(_encode(camera_frame, "JPEG"), pil=False).hw == (900, 1600)
+    assert Opened(_encode(camera_frame, "JPEG"), slow_ok=False).hw == (900, 1600)
     cmyk = io.BytesIO()
     Image.fromarray(camera_frame).convert("CMYK").save(cmyk, format="JPEG")
     for data in (_encode(camera_frame, "PNG"), cmyk.getvalue()):
         with pytest.raises(SlowHeader):
-            Opened(data, pil=False)
+            Opened(data, slow_ok=False)
     with pytest.raises(FrameError):
-        Opened(b"not an image", pil=False)
+        Opened(b"not an image", slow_ok=False)
     # a JPEG padded with 1 MB of comment markers, which libjpeg-turbo walks one by one: not on the loop
     small = _encode(camera_frame[:16, :16].copy(), "JPEG")
     crafted = small[:2] + b"\xff\xfe\x00\x02" * (1 << 18) + small[2:]
     with pytest.raises(SlowHeader):
-        Opened(crafted, pil=False)
+        Opened(crafted, slow_ok=False)
     assert Opened(crafted).hw == (16, 16)  # in the pool it opens as before

@@ -149,3 +149,16 @@ def test_profile_runs_against_a_real_server_sampled_by_py_spy(model_repo, tmp_pa
 def test_refuses_a_repository_without_the_model(tmp_path, capsys):
     assert main(["--model_dir", str(tmp_path)]) == 2
     assert "run python -m export" in capsys.readouterr().err
+
+
+def test_the_load_clients_fail_rather_than_wait_when_the_server_is_not_there():
+    """A client whose first request fails still reaches the start line, so the run raises."""
+    import os
+
+    import httpx
+
+    from service.profile import load_loop
+    from tests.service.conftest import free_port
+
+    with pytest.raises(httpx.ConnectError):
+        load_loop(f"http://127.0.0.1:{free_port()}", "/plan", b"x", "text/plain", 6, os.getpid(), 3)
