@@ -1,7 +1,9 @@
 """``python -m loadtest compare --models tiny,base --out DIR [--users 1,2,4,8] [--duration 30s]
 [--rate R] [--url URL] [--frames camera|model] [--smoke] [--ask]``
 
-Starts dima-serve with both models (unless ``--url``), warms each model up, then per model: a
+``--models`` names targets (``loadtest.targets``): ``NAME`` is a model's vision planner,
+``NAME:dual`` the same model in ``/plan``'s dual mode. Starts dima-serve with the models
+(unless ``--url``), warms each target up, then per target: a
 closed-loop sweep with Locust (N vehicles sending back to back, N from ``--users``) and an
 open-loop run at a constant arrival rate (default 70 % of the best closed-loop throughput, so
 the server is loaded but not overloaded). The runs never overlap: each waits until the server
@@ -33,6 +35,7 @@ from loadtest.observe import CpuMeter, breakdown, machine, scrape, wait_idle
 from loadtest.openloop import run_open_loop
 from loadtest.server import launch, served_settings
 from loadtest.stats import summarize
+from loadtest.targets import Mode, Target, served
 
 OPEN_LOOP_SHARE = 0.7
 
@@ -49,18 +52,26 @@ def _get(url: str, path: str) -> httpx.Response:
 
 
 def _check_models(args) -> None:
+    dual = [t.model for t in args.models if t.mode is Mode.DUAL]
+    without: list[str] = []
     if args.url:
         r = _get(args.url, "/readyz")
         if r.status_code != 200:
             raise Refused(f"{args.url} is not ready (GET /readyz answered {r.status_code})")
         loaded = set(r.json().get("models", []))
-        missing = [m for m in args.models if m not in loaded]
+        missing = [m for m in served(args.models) if m not in loaded]
         where = f"loaded at {args.url}: {', '.join(sorted(loaded)) or 'none'}"
+        if not missing and dual:
+            cards = {c["id"]: c for c in _get(args.url, "/v1/models").json()["data"]}
+            without = [m for m in dual if not cards.get(m, {}).get("dual")]
     else:
-        missing = [m for m in args.models if not (args.model_dir / m / "planner.onnx").is_file()]
+        missing = [m for m in served(args.models) if not (args.model_dir / m / "planner.onnx").is_file()]
         where = f"no planner.onnx under {args.model_dir} (run python -m export)"
+        without = [m for m in dual if not (args.model_dir / m / "dual.onnx").is_file()]
     if missing:
         raise Refused(f"unknown model(s) {', '.join(missing)}; {where}")
+    if without:
+        raise Refused(f"{', '.join(without)} cannot plan in dual mode: no dual.onnx (python -m export.dual)")
 
 
 class Service:
@@ -70,7 +81,7 @@ class Service:
     def __init__(self, args):
         extra = ["--ask", "true", "--ask_model", args.ask_model] if args.ask else []
         try:
-            self.proc, self.url = launch(args.model_dir, args.models, args.threads, extra=extra)
+            self.proc, self.url = launch(args.model_dir, served(args.models), args.threads, extra=extra)
         except RuntimeError as err:
             raise Refused(f"could not start dima-serve: {err}") from None
         self.settings = served_settings(self.url)
@@ -90,18 +101,18 @@ class Service:
             self.proc.wait()
 
 
-def _warm_up(url: str, model: str, bodies: Bodies, n: int) -> None:
+def _warm_up(url: str, target: Target, bodies: Bodies, n: int) -> None:
     """Sequential requests so the first measured ones meet warm caches and connections."""
     stream = f"warmup-{secrets.token_hex(3)}"
     with httpx.Client(base_url=url, timeout=60, trust_env=False) as client:
         for i in range(n):
             r = client.post(
-                f"/plan?model={model}",
+                target.path,
                 content=bodies.body(i % len(bodies), stream),
                 headers={"content-type": bodies.content_type},
             )
             if r.status_code != 200:
-                raise Refused(f"warm-up request to {model} answered {r.status_code}: {r.text[:300]}")
+                raise Refused(f"warm-up request to {target.label} answered {r.status_code}: {r.text[:300]}")
 
 
 def _line(model: str, label: str, s: dict) -> str:
@@ -115,7 +126,7 @@ def _line(model: str, label: str, s: dict) -> str:
     )
 
 
-def _measure(url: str, model: str, meter: CpuMeter, go) -> tuple:
+def _measure(url: str, target: Target, meter: CpuMeter, go) -> tuple:
     """Run ``go()`` between two scrapes of /metrics, once the server is idle;
     -> (run, server breakdown, cpu)."""
     if not wait_idle(url):
@@ -124,13 +135,14 @@ def _measure(url: str, model: str, meter: CpuMeter, go) -> tuple:
     with meter:
         run = go()
     wait_idle(url)
-    return run, breakdown(before, scrape(url), model), meter.result
+    return run, breakdown(before, scrape(url), target.model, target.mode), meter.result
 
 
-def _closed(args, url: str, pid: int | None, name: str, folder, users: int) -> tuple[dict, list]:
-    run_id = f"{secrets.token_hex(3)}-{name}-u{users}"
-    go = partial(run_locust, url, name, users, args.duration, folder, args.out / "locust", run_id)
-    run, server, cpu = _measure(url, name, CpuMeter("children", pid), go)
+def _closed(args, url: str, pid: int | None, target: Target, folder, users: int) -> tuple[dict, list]:
+    name = target.label
+    run_id = f"{secrets.token_hex(3)}-{target.slug}-u{users}"
+    go = partial(run_locust, url, target, users, args.duration, folder, args.out / "locust", run_id)
+    run, server, cpu = _measure(url, target, CpuMeter("children", pid), go)
     if run.cpu_s is not None:  # Locust's CPU over the run itself, its start-up left out
         cpu |= {"client_cpu_pct_with_startup": cpu["client_cpu_pct"]}
         cpu["client_cpu_pct"] = 100 * run.cpu_s / max(run.end - run.start, 1e-9)
@@ -141,9 +153,9 @@ def _closed(args, url: str, pid: int | None, name: str, folder, users: int) -> t
     return s, run.rows
 
 
-def _open(args, url: str, pid: int | None, name: str, bodies: Bodies, rate: float) -> tuple[dict, list]:
-    run_id = f"{secrets.token_hex(3)}-{name}-open"
-    path, headers = f"/plan?model={name}", {"content-type": bodies.content_type}
+def _open(args, url: str, pid: int | None, target: Target, bodies: Bodies, rate: float) -> tuple[dict, list]:
+    name, run_id = target.label, f"{secrets.token_hex(3)}-{target.slug}-open"
+    path, headers = target.path, {"content-type": bodies.content_type}
 
     def make(i: int):
         # request i belongs to vehicle i % V, which sends its keyframes in order, a new stream per lap
@@ -155,7 +167,7 @@ def _open(args, url: str, pid: int | None, name: str, bodies: Bodies, rate: floa
     with tqdm(total=total, desc=f"{name} open loop {rate:.2f} req/s", unit="req", leave=False) as bar:
         go = partial(run_open_loop, url, make, rate, args.open_duration, max_requests=args.max_requests,
                      max_in_flight=args.max_in_flight, progress=bar.update)  # fmt: skip
-        run, server, cpu = _measure(url, name, CpuMeter("self", pid), go)
+        run, server, cpu = _measure(url, target, CpuMeter("self", pid), go)
     # the window is at least the scheduled span: n requests at `rate` take n / rate, even though
     # the last one is due 1 / rate before that
     s = summarize(run.rows, max(len(run.rows) / rate, run.end - run.start), offered_rps=rate)
@@ -165,19 +177,19 @@ def _open(args, url: str, pid: int | None, name: str, bodies: Bodies, rate: floa
     return s, run.rows
 
 
-def _bench_model(args, url: str, pid: int | None, name: str, folder, samples: dict) -> list[dict]:
+def _bench_model(args, url: str, pid: int | None, target: Target, folder, samples: dict) -> list[dict]:
     bodies = Bodies(load_keyframes(folder))
-    _warm_up(url, name, bodies, args.warmup)
+    _warm_up(url, target, bodies, args.warmup)
     runs = []
     for users in args.users:
-        runs.append(_closed(args, url, pid, name, folder, users))
+        runs.append(_closed(args, url, pid, target, folder, users))
     rate = args.rate or OPEN_LOOP_SHARE * max(s["fps"] for s, _ in runs)
     if rate > 0:
-        runs.append(_open(args, url, pid, name, bodies, rate))
+        runs.append(_open(args, url, pid, target, bodies, rate))
     else:
-        print(f"[{name}] no successful closed-loop plan: open loop skipped", flush=True)
+        print(f"[{target.label}] no successful closed-loop plan: open loop skipped", flush=True)
     for s, rows in runs:
-        samples[name, report.run_label(s)] = rows
+        samples[target.label, report.run_label(s)] = rows
     return [s for s, _ in runs]
 
 
@@ -193,7 +205,7 @@ def _frames_desc(args, folder, bodies_bytes: int) -> str:
 
 def _ask_runs(args, url: str, cameras, command: str) -> tuple:
     """``loadtest ask``'s three runs on this server (it serves the MLLM: ``--ask``)."""
-    if "tiny" not in args.models:
+    if Target("tiny") not in args.models:
         raise Refused("--ask measures /plan of tiny beside /ask: include tiny in --models")
     runs = argparse.Namespace(duration=args.open_duration, ask_rate=args.ask_rate, vehicles=args.vehicles,
                               plan_rate=args.ask_plan_rate, tokens=args.ask_tokens)  # fmt: skip
@@ -226,17 +238,19 @@ def compare(args, argv: list[str]) -> int:
     samples: dict = {}
     try:
         cards = {c["id"]: c for c in _get(url, "/v1/models").json()["data"]}
-        for name in args.models:
-            card = cards[name]
+        for target in args.models:
+            card = cards[target.model]
             folder = cameras if args.frames == "camera" else model_frames(cameras, tuple(card["image_size"]))
             size = len(Bodies(load_keyframes(folder)).body(0, "x"))
-            results["models"][name] = {
+            results["models"][target.label] = {
+                "model": target.model,
+                "mode": str(target.mode),
                 "card": {k: card[k] for k in ("version", "image_size", "temporal", "uses_ego_status")},
                 "frames": _frames_desc(args, folder, size),
                 "runs": [],
             }
             pid = service.proc.pid if service else None
-            results["models"][name]["runs"] = _bench_model(args, url, pid, name, folder, samples)
+            results["models"][target.label]["runs"] = _bench_model(args, url, pid, target, folder, samples)
         if args.ask:
             asked = _ask_runs(args, url, cameras, results["command"])
     except BaseException:
@@ -248,7 +262,7 @@ def compare(args, argv: list[str]) -> int:
             service.stop()
     first = next(iter(results["models"].values()))
     results["args"] = {
-        "models": args.models,
+        "models": [t.label for t in args.models],
         "users": args.users,
         "duration_s": args.duration,
         "open_duration_s": args.open_duration,

@@ -10,6 +10,7 @@ from urllib.parse import urlsplit
 
 from loadtest import ask, capacity, fleet, fuzz, overload, soak
 from loadtest.frames import add_frames_args
+from loadtest.targets import Target, targets
 
 SMOKE = {"users": [1, 2], "duration": 2.0, "open_duration": 2.0, "warmup": 2}
 DEFAULTS = {"users": [1, 2, 4, 8], "duration": 30.0, "warmup": 5}
@@ -37,17 +38,6 @@ def users(text: str) -> list[int]:
     if not levels or any(not 1 <= n <= 1000 for n in levels):
         raise argparse.ArgumentTypeError(f"user counts must be between 1 and 1000, got {text!r}")
     return levels
-
-
-def models(text: str) -> list[str]:
-    names = [v.strip() for v in text.split(",")]
-    if (
-        not names
-        or any(not re.fullmatch(r"[A-Za-z0-9_.-]+", n) for n in names)
-        or len(set(names)) != len(names)
-    ):
-        raise argparse.ArgumentTypeError(f"--models takes distinct model names like tiny,base, got {text!r}")
-    return names
 
 
 def frame_size(text: str) -> tuple[int, int]:
@@ -93,7 +83,10 @@ def parser() -> argparse.ArgumentParser:
         "concurrency sweep and an open-loop constant-rate run; writes DIR/report.md.",
     )
     c.add_argument(
-        "--models", type=models, default=["tiny", "base"], help="comma-separated (default tiny,base)"
+        "--models",
+        type=targets,
+        default=[Target("tiny"), Target("base")],
+        help="comma-separated (default tiny,base); NAME:dual is NAME in /plan's dual mode",
     )
     c.add_argument("--users", type=users, help="closed-loop levels (default 1,2,4,8; smoke 1,2)")
     c.add_argument("--duration", type=duration, help="per closed-loop level (default 30s; smoke 2s)")

@@ -18,6 +18,8 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from loadtest.targets import Target
+
 LOCUSTFILE = Path(__file__).resolve().parent / "locustfile.py"
 REPO = LOCUSTFILE.parent.parent
 _STARTUP_S = 60.0  # on top of the run: importing Locust and loading the frames on a busy machine
@@ -35,17 +37,17 @@ class ClosedLoopRun:
 
 
 def run_locust(
-    url: str, model: str, users: int, duration_s: float, frames_dir: Path, out_dir: Path, run_id: str
+    url: str, target: Target, users: int, duration_s: float, frames_dir: Path, out_dir: Path, run_id: str
 ) -> ClosedLoopRun:
     out_dir.mkdir(parents=True, exist_ok=True)
-    prefix = out_dir / f"{model}-u{users}"
+    prefix = out_dir / f"{target.slug}-u{users}"
     record, log = prefix.with_suffix(".requests.json"), prefix.with_suffix(".log")
     record.unlink(missing_ok=True)
     # -r 100: every vehicle on the road at once, so the whole run is at `users` concurrency
     cmd = [sys.executable, "-m", "locust", "-f", str(LOCUSTFILE), "--headless", "-u", str(users),
            "-r", "100", "-t", f"{duration_s:g}s", "--host", url, "--csv", str(prefix), "--only-summary",
-           "--exit-code-on-error", "0", "--stop-timeout", "0", "--model", model,
-           "--frames-dir", str(frames_dir)]  # fmt: skip
+           "--exit-code-on-error", "0", "--stop-timeout", "0", "--model", target.model,
+           "--mode", str(target.mode), "--frames-dir", str(frames_dir)]  # fmt: skip
     env = os.environ | {
         "DIMA_LOADTEST_RECORD": str(record),
         "DIMA_LOADTEST_RUN": run_id,
@@ -54,7 +56,7 @@ def run_locust(
     with log.open("w") as f:
         proc = subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT, env=env, cwd=REPO)
         deadline = time.monotonic() + duration_s + _STARTUP_S
-        desc, fmt = f"{model} closed loop {users} user(s)", "{desc}: {bar} {n:.0f}/{total:.0f} s"
+        desc, fmt = f"{target.label} closed loop {users} user(s)", "{desc}: {bar} {n:.0f}/{total:.0f} s"
         with tqdm(total=round(duration_s), desc=desc, bar_format=fmt, leave=False) as bar:
             t0 = time.monotonic()
             while proc.poll() is None:

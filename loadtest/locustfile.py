@@ -10,6 +10,7 @@ starts a new lap under a new ``stream_id`` (jumping from the last keyframe back 
 under the same id would hand the model a teleporting car). Options (or the environment):
 
 * ``--model`` / ``DIMA_LOADTEST_MODEL``: tiny or base (``?model=``), default tiny;
+* ``--mode`` / ``DIMA_LOADTEST_MODE``: vision, or dual for a model that ships ``dual.onnx``;
 * ``--frames-dir`` / ``DIMA_LOADTEST_FRAMES``: a folder of keyframes from ``loadtest.frames``;
   default: the cached camera JPEGs of val scene 0 (rendered on first use), or with
   ``--frames-kind model`` PNGs at the model's input size (asked from ``/v1/models``);
@@ -35,6 +36,7 @@ import gevent
 from locust import FastHttpUser, constant, events, task
 
 from loadtest.frames import Bodies, camera_frames, load_keyframes, model_frames
+from loadtest.targets import Mode, Target
 
 _vehicles = itertools.count()  # greenlets share one thread: no lock needed
 _frames: dict[str, Bodies] = {}
@@ -48,6 +50,12 @@ def _options(parser):
         "--model",
         default=os.environ.get("DIMA_LOADTEST_MODEL", "tiny"),
         help="served model to load: tiny or base",
+    )
+    parser.add_argument(
+        "--mode",
+        choices=[str(m) for m in Mode],
+        default=os.environ.get("DIMA_LOADTEST_MODE", str(Mode.VISION)),
+        help="/plan's mode: vision, or dual (the model must ship dual.onnx)",
     )
     parser.add_argument(
         "--frames-dir",
@@ -119,7 +127,8 @@ class Vehicle(FastHttpUser):
     connection_timeout = 10.0
 
     def on_start(self):
-        self.model, self.bodies = self.environment.parsed_options.model, _frames["bodies"]
+        opts = self.environment.parsed_options
+        self.path, self.bodies = Target(opts.model, Mode(opts.mode)).path, _frames["bodies"]
         self.vehicle, self.lap, self.k = next(_vehicles), 0, 0
 
     @task
@@ -128,9 +137,9 @@ class Vehicle(FastHttpUser):
         body = self.bodies.body(k, stream)
         start, t = time.monotonic(), time.perf_counter()
         with self.client.post(
-            f"/plan?model={self.model}",
+            self.path,
             data=body,
-            name=f"/plan?model={self.model}",
+            name=self.path,
             headers={"content-type": self.bodies.content_type},
             catch_response=True,
         ) as resp:

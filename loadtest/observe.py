@@ -38,8 +38,9 @@ def summed(samples: Samples, name: str, **labels: str) -> float:
     )
 
 
-def breakdown(before: Samples, after: Samples, model: str) -> dict:
-    """The server's view of one run of ``model``: means in ms, batch size, counts by status code."""
+def breakdown(before: Samples, after: Samples, model: str, mode: str = "vision") -> dict:
+    """The server's view of one run of ``model`` in ``mode``: means in ms, batch size, counts by
+    status code. Decoding is timed per model alone (a frame decodes the same in either mode)."""
 
     def delta(name: str, **labels: str) -> float:
         return summed(after, name, **labels) - summed(before, name, **labels)
@@ -48,25 +49,26 @@ def breakdown(before: Samples, after: Samples, model: str) -> dict:
         n = delta(f"{hist}_count", model=model, **labels)
         return delta(f"{hist}_sum", model=model, **labels) / n * 1e3 if n else None
 
-    batches = delta("dima_batch_size_count", model=model)
+    batches = delta("dima_batch_size_count", model=model, mode=mode)
     codes = {
         dict(ls)["code"]: 0.0
         for (n, ls) in after.items()
         if n == "dima_request_duration_seconds_count" and dict(ls).get("model") == model
     }
     codes = {
-        c: delta("dima_request_duration_seconds_count", endpoint="/plan", model=model, code=c) for c in codes
+        c: delta("dima_request_duration_seconds_count", endpoint="/plan", model=model, mode=mode, code=c)
+        for c in codes
     }
     failures = {dict(ls)["reason"]: 0.0 for (n, ls) in after.items() if n == "dima_request_failures_total"}
     failures = {r: delta("dima_request_failures_total", endpoint="/plan", reason=r) for r in failures}
     return {
-        "request_ms": mean_ms("dima_request_duration_seconds", endpoint="/plan"),
+        "request_ms": mean_ms("dima_request_duration_seconds", endpoint="/plan", mode=mode),
         "decode_ms": mean_ms("dima_decode_duration_seconds"),
-        "queue_ms": mean_ms("dima_queue_duration_seconds"),
-        "inference_ms": mean_ms("dima_inference_duration_seconds"),
-        "mean_batch": delta("dima_batch_size_sum", model=model) / batches if batches else None,
+        "queue_ms": mean_ms("dima_queue_duration_seconds", mode=mode),
+        "inference_ms": mean_ms("dima_inference_duration_seconds", mode=mode),
+        "mean_batch": delta("dima_batch_size_sum", model=model, mode=mode) / batches if batches else None,
         "batches": batches,
-        "plans": delta("dima_frames_total", model=model),
+        "plans": delta("dima_frames_total", model=model, mode=mode),
         "codes": {c: int(n) for c, n in sorted(codes.items()) if n},
         "failures": {
             r: int(n) for r, n in sorted(failures.items()) if n

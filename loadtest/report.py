@@ -13,6 +13,8 @@ from pathlib import Path
 
 PAPER_MS = {"tiny": 59.5, "base": 224.3}  # DiMA paper, planner latency per frame
 PAPER_RATIO = PAPER_MS["base"] / PAPER_MS["tiny"]
+PAPER_DUAL = 4.8  # DiMA paper: dual mode's latency over the vision planner's
+DUAL_BAR = 2.0  # what dual may cost here, in the same ratio
 
 
 def fmt(v, digits: int = 1) -> str:
@@ -23,22 +25,57 @@ def run_label(run: dict) -> str:
     return f"{run['users']} user(s)" if run["kind"] == "closed" else f"open {run['offered_rps']:.2f}/s"
 
 
+def _one_user(models: dict, name: str) -> dict | None:
+    runs = models.get(name, {}).get("runs", [])
+    return next((r for r in runs if r["kind"] == "closed" and r["users"] == 1), None)
+
+
+def _one_user_p50(models: dict, name: str) -> float | None:
+    run = _one_user(models, name)
+    return run["latency_ms"]["p50"] if run and run["latency_ms"] else None
+
+
+def _one_user_inference(models: dict, name: str) -> float | None:
+    run = _one_user(models, name)
+    return run["server"]["inference_ms"] if run else None
+
+
+def _best_fps(models: dict, name: str) -> float | None:
+    runs = models.get(name, {}).get("runs", [])
+    return max((r["fps"] for r in runs if r["kind"] == "closed"), default=None)
+
+
+def dual_costs(models: dict) -> dict[str, dict]:
+    """For each model measured in both modes (``NAME`` and ``NAME:dual``): dual's p50 at one user
+    over its vision p50, the same of the server's inference alone (decoding and HTTP cost both
+    modes alike), and its best closed-loop throughput over vision's."""
+    costs = {}
+    for label, m in models.items():
+        vision = m.get("model", label)
+        if m.get("mode") != "dual" or vision not in models:
+            continue
+        v50, d50 = _one_user_p50(models, vision), _one_user_p50(models, label)
+        vf, df = _best_fps(models, vision), _best_fps(models, label)
+        vi, di = _one_user_inference(models, vision), _one_user_inference(models, label)
+        costs[vision] = {
+            "vision_p50_1user_ms": v50,
+            "dual_p50_1user_ms": d50,
+            "dual_over_vision_p50": d50 / v50 if d50 and v50 else None,
+            "vision_inference_1user_ms": vi,
+            "dual_inference_1user_ms": di,
+            "dual_over_vision_inference": di / vi if di and vi else None,
+            "vision_best_fps": vf,
+            "dual_best_fps": df,
+            "vision_over_dual_fps": vf / df if vf and df else None,
+        }
+    return costs
+
+
 def comparison(models: dict) -> dict:
-    """Base/Tiny p50 at one user (beside the paper's ratio) and Tiny/Base best throughput."""
-
-    def one_user_p50(name):
-        run = next(
-            (r for r in models.get(name, {}).get("runs", []) if r["kind"] == "closed" and r["users"] == 1),
-            None,
-        )
-        return run["latency_ms"]["p50"] if run and run["latency_ms"] else None
-
-    def best_fps(name):
-        return max(
-            (r["fps"] for r in models.get(name, {}).get("runs", []) if r["kind"] == "closed"), default=None
-        )
-
-    t50, b50, tf, bf = one_user_p50("tiny"), one_user_p50("base"), best_fps("tiny"), best_fps("base")
+    """Base/Tiny p50 at one user (beside the paper's ratio), Tiny/Base best throughput, and what
+    dual mode costs each model measured in both modes."""
+    t50, b50 = _one_user_p50(models, "tiny"), _one_user_p50(models, "base")
+    tf, bf = _best_fps(models, "tiny"), _best_fps(models, "base")
     return {
         "tiny_p50_1user_ms": t50,
         "base_p50_1user_ms": b50,
@@ -47,10 +84,33 @@ def comparison(models: dict) -> dict:
         "tiny_best_fps": tf,
         "base_best_fps": bf,
         "tiny_over_base_fps": tf / bf if tf and bf else None,
+        "dual": dual_costs(models),
     }
 
 
+def _dual_lines(costs: dict) -> list[str]:
+    lines = []
+    for name, c in costs.items():
+        if c["dual_over_vision_p50"] is None:
+            continue
+        lines.append(
+            f"Dual mode of {name}: {c['dual_p50_1user_ms']:.1f} ms (p50, one vehicle) against its vision "
+            f"planner's {c['vision_p50_1user_ms']:.1f} ms, dual/vision = {c['dual_over_vision_p50']:.2f} "
+            f"(at most {DUAL_BAR:g} is the aim; the paper's dual costs {PAPER_DUAL:g}x); best throughput "
+            f"{c['dual_best_fps']:.1f} against {c['vision_best_fps']:.1f} frames/s."
+        )
+        if c["dual_over_vision_inference"] is not None:
+            lines[-1] += (
+                f" The server's inference alone (one vehicle): {c['dual_inference_1user_ms']:.1f} against "
+                f"{c['vision_inference_1user_ms']:.1f} ms, {c['dual_over_vision_inference']:.2f}x; decoding "
+                "the frames and HTTP cost both modes alike."
+            )
+    return lines
+
+
 def _paragraph(c: dict, results: dict) -> str:
+    if not {"tiny", "base"} & set(results["models"]):
+        return "Neither Tiny nor Base was measured, so there is no ratio to set beside the paper's."
     if c["base_over_tiny_p50"] is None:
         return (
             "Tiny and Base were not both measured, so there is no ratio to set beside the paper's "
@@ -166,6 +226,7 @@ def write_markdown(out: Path, results: dict) -> None:
         "",
         _paragraph(results["comparison"], results),
         "",
+        *(line + "\n" for line in _dual_lines(results["comparison"]["dual"])),
         "![latency against throughput](latency.png)",
         "",
         "![latency over time](timeline.png)",
@@ -179,9 +240,8 @@ def plot_latency(out: Path, results: dict) -> None:
 
     fig = Figure(figsize=(7, 4.5), tight_layout=True)
     ax = fig.add_subplot()
-    for (name, m), color in zip(
-        results["models"].items(), ("tab:blue", "tab:red", "tab:green"), strict=False
-    ):
+    for i, (name, m) in enumerate(results["models"].items()):
+        color = f"C{i % 10}"  # matplotlib's default cycle: one colour per target
         closed = [r for r in m["runs"] if r["kind"] == "closed" and r["latency_ms"]]
         fps = [r["fps"] for r in closed]
         ax.plot(fps, [r["latency_ms"]["p50"] for r in closed], "o-", color=color, label=f"{name} p50")
