@@ -27,6 +27,8 @@ RUN pip install ".[serve]" --no-deps --no-build-isolation && pip check \
 # (DIMA_INT8=true serves it); checkpoints stay out of the image
 COPY artifacts/tiny/manifest.json artifacts/tiny/planner.onnx artifacts/tiny/planner.int8.onnx ./artifacts/tiny/
 COPY artifacts/base/manifest.json artifacts/base/planner.onnx artifacts/base/planner.int8.onnx ./artifacts/base/
+# DiMA-Tiny (stage 2), served with DIMA_MODELS='["tiny","base","dima_tiny"]': dual.onnx is /plan's dual mode
+COPY artifacts/dima_tiny/manifest.json artifacts/dima_tiny/planner.onnx artifacts/dima_tiny/dual.onnx ./artifacts/dima_tiny/
 # the MLLM for /ask and /v1/chat/completions, served with DIMA_ASK=true: its torch-free graphs only
 COPY artifacts/mllm_tiny/manifest.json ./artifacts/mllm_tiny/
 COPY artifacts/mllm_tiny/mllm ./artifacts/mllm_tiny/mllm

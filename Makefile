@@ -8,7 +8,7 @@ STAMP  := $(VENV)/.installed-$(subst $(comma),-,$(EXTRAS))
 NUSC_STAMP := $(VENV)/.installed-nuscenes
 
 .PHONY: install test lint serve data preview bench-world train-tiny train-base train-ad_mlp \
-        ship-ad_mlp results latency bench-service profile-service loadtest fuzz clean train-mllm ship-mllm train-dima-tiny train-control-tiny bench-mllm smollm2 export-mllm bench-ask loadtest-ask  # ship-% is a pattern rule: make skips those for .PHONY names
+        ship-ad_mlp results latency bench-service profile-service loadtest fuzz clean train-mllm ship-mllm train-dima-tiny train-control-tiny ship-dima-tiny loadtest-dual bench-mllm smollm2 export-mllm bench-ask loadtest-ask  # ship-% is a pattern rule: make skips those for .PHONY names
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -26,7 +26,9 @@ lint: $(STAMP)
 	$(PY) -m ruff check . && $(PY) -m ruff format --check .
 
 # `make serve` installs what the Dockerfile installs (the serve extra: no torch) and serves the
-# shipped Tiny and Base from artifacts/ on port 8000.
+# shipped Tiny and Base from artifacts/ on port 8000; MODELS='["tiny","base","dima_tiny"]' adds
+# DiMA-Tiny, whose dual.onnx serves /plan?model=dima_tiny&mode=dual.
+MODELS ?= ["tiny","base"]
 SERVE_STAMP := $(VENV)/.installed-serve
 $(SERVE_STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -37,7 +39,7 @@ $(SERVE_STAMP): pyproject.toml
 # ORT_DISABLE_TELEMETRY as in the image: ONNX Runtime otherwise keeps a telemetry store under
 # ~/.cache/Microsoft, read at its import (so the service cannot switch it off itself)
 serve: $(SERVE_STAMP)
-	ORT_DISABLE_TELEMETRY=1 $(VENV)/bin/dima-serve --model_dir artifacts --models '["tiny","base"]' --port 8000
+	ORT_DISABLE_TELEMETRY=1 $(VENV)/bin/dima-serve --model_dir artifacts --models '$(MODELS)' --port 8000
 
 data: $(STAMP)
 	$(PY) -m model.world generate --split train --out data/world
@@ -69,8 +71,9 @@ train-ad_mlp: $(STAMP)
 ship-ad_mlp: $(STAMP)
 	$(PY) -m model.checkpoint $(RUNS)/ad_mlp/checkpoint.pt artifacts/ad_mlp/checkpoint.pt
 
+SHIP_FROM ?= checkpoint.pt
 ship-%: $(STAMP)
-	$(PY) -m model.checkpoint $(RUNS)/$*/checkpoint.pt artifacts/$*/checkpoint.pt
+	$(PY) -m model.checkpoint $(RUNS)/$*/$(SHIP_FROM) artifacts/$*/checkpoint.pt
 	$(PY) -m model.evaluate --checkpoint artifacts/$*/checkpoint.pt --data $(DATA) \
 		--ad-mlp artifacts/ad_mlp/checkpoint.pt --json artifacts/$*/eval.json --markdown artifacts/$*/eval.md
 	$(PY) -m model.evaluate --checkpoint artifacts/$*/checkpoint.pt --data $(DATA) --blank-cameras \
@@ -100,7 +103,8 @@ bench-mllm: $(STAMP)
 
 # Stage 2 (issue 15): DiMA over the shipped Tiny and its MLLM, and the control (stage 1 continued
 # from the same init on the same batches for the same steps, without the MLLM).
-STAGE2_STEPS ?= 4000
+# artifacts/dima_tiny is the 1,000-step run (67 minutes on one core); its control took 27.5.
+STAGE2_STEPS ?= 1000
 train-dima-tiny: $(STAMP)
 	$(PY) -m model.train_dima --init-from artifacts/tiny/checkpoint.pt --init-mllm artifacts/mllm_tiny/checkpoint.pt \
 		--data $(DATA) --out $(RUNS)/dima_tiny --steps $(STAGE2_STEPS) $(RESUME)
@@ -109,6 +113,23 @@ train-control-tiny: $(STAMP)
 	$(PY) -m model.train_dima --init-from artifacts/tiny/checkpoint.pt --init-mllm artifacts/mllm_tiny/checkpoint.pt \
 		--data $(DATA) --out $(RUNS)/tiny_control --steps $(STAGE2_STEPS) --control $(RESUME)
 
+# artifacts/dima_tiny from those two runs: the vision planner as a stage-1 checkpoint and its
+# planner.onnx (served as any planner), dual.onnx, each branch's evaluation, and the control's
+# beside them with the paired comparison
+ship-dima-tiny: $(STAMP)
+	$(PY) -m model.dima.checkpoint $(RUNS)/dima_tiny/checkpoint.pt --planner $(RUNS)/dima_tiny/planner.pt
+	$(PY) -m model.dima.checkpoint $(RUNS)/tiny_control/checkpoint.pt --planner $(RUNS)/tiny_control/planner.pt
+	$(MAKE) ship-dima_tiny RUNS=$(RUNS) DATA=$(DATA) SHIP_FROM=planner.pt
+	$(PY) -m export.dual --checkpoint $(RUNS)/dima_tiny/checkpoint.pt --out artifacts/dima_tiny
+	$(PY) -m model.evaluate --checkpoint $(RUNS)/dima_tiny/checkpoint.pt --data $(DATA) --branch dual \
+		--json artifacts/dima_tiny/eval_dual.json --markdown artifacts/dima_tiny/eval_dual.md
+	$(PY) -m model.evaluate --checkpoint $(RUNS)/dima_tiny/checkpoint.pt --data $(DATA) --branch mllm \
+		--json artifacts/dima_tiny/eval_mllm.json --markdown artifacts/dima_tiny/eval_mllm.md
+	$(PY) -m model.evaluate --checkpoint $(RUNS)/tiny_control/planner.pt --data $(DATA) \
+		--json artifacts/dima_tiny/eval_control.json --markdown artifacts/dima_tiny/eval_control.md
+	$(PY) -m model.compare --base artifacts/dima_tiny/eval_control.json --model artifacts/dima_tiny/eval.json \
+		--json artifacts/dima_tiny/compare.json --markdown artifacts/dima_tiny/compare.md
+
 # the MLLM for /ask without torch: artifacts/mllm_tiny/mllm/ (checked against PyTorch), its speed
 # against PyTorch eager, and /ask under load beside /plan
 export-mllm: $(STAMP)
@@ -116,6 +137,10 @@ export-mllm: $(STAMP)
 
 bench-ask: $(STAMP)
 	$(PY) -m export.bench_mllm --model artifacts/mllm_tiny
+
+# DiMA-Tiny's vision planner against its dual mode under the same load
+loadtest-dual: $(STAMP)
+	$(PY) -m loadtest compare --models dima_tiny,dima_tiny:dual --users 1,2,4,8 --duration 30s --out runs/loadtest_dual
 
 loadtest-ask: $(STAMP)
 	$(PY) -m loadtest ask --duration 30s --ask-rate 1 --plan-rate 6 --out runs/ask

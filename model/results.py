@@ -2,7 +2,8 @@
 JSON files, never typed: ``python -m model.results [--artifacts artifacts] [--headline]
 [--write FILE]``.
 
-Reads ``<artifacts>/<model>/eval.json`` and ``eval_blank.json`` (written by ``model.evaluate``),
+Reads ``<artifacts>/<model>/eval.json`` and ``eval_blank.json`` (written by ``model.evaluate``;
+a stage-2 model adds ``eval_dual.json``, ``eval_mllm.json`` and its control's ``eval_control.json``),
 prints the tables, and with ``--write`` replaces the block between the two RESULTS markers of
 the given file. ``--check`` exits 1 when that block is stale. Both views lead with the headline
 split, val less zero-shot, with the zero-shot split beside it (DESIGN §5): standardized L2 and
@@ -31,7 +32,8 @@ from model.report_tables import headline_table, paired_lines, reaction_table, sc
 BEGIN = "<!-- RESULTS:BEGIN (python -m model.results --write docs/results.md) -->"  # the full tables
 HEADLINE_BEGIN = "<!-- RESULTS:BEGIN (python -m model.results --headline --write README.md) -->"
 END = "<!-- RESULTS:END -->"
-EVAL_FILES = ("eval.json", "eval_blank.json")
+# a stage-2 model's folder also holds its other branches' reports and its control's (model.evaluate)
+EVAL_FILES = ("eval.json", "eval_dual.json", "eval_mllm.json", "eval_control.json", "eval_blank.json")
 VQA_FILE = "eval_vqa.json"  # model.evaluate_vqa's report of an MLLM
 
 

@@ -1,14 +1,23 @@
 """/plan?mode=dual on a real uvicorn server: a stage-2 model whose folder has dual.onnx plans with
 both branches (the vision head's plan and the MLLM head's, from the max-pooled features), keeps
 the stream state as vision mode does, and says so in /v1/models; a model without dual.onnx
-answers 409 and goes on serving."""
+answers 409 and goes on serving; and the shipped DiMA-Tiny plans a real scene in dual mode."""
+
+import io
+from pathlib import Path
 
 import httpx
 import numpy as np
 import pytest
+from PIL import Image
 
+from model.world.camera import CAMERAS
+from model.world.classes import COMMANDS
+from model.world.dataset import SceneRenderer, make_scene
 from service.settings import Settings
 from tests.service.conftest import Server, multipart, waypoints
+
+ARTIFACTS = Path(__file__).resolve().parents[2] / "artifacts"
 
 META = {"command": "straight"}
 
@@ -58,3 +67,30 @@ def test_models_say_which_serve_dual_and_others_answer_409(dual_server, scene_jp
     assert post(dual_server, scene_jpegs[0], {"model": "tiny"}).status_code == 200  # still serving
     metrics = httpx.get(f"{dual_server.url}/metrics").text
     assert 'dima_frames_total{mode="dual",model="dima_tiny"}' in metrics
+
+
+@pytest.mark.parametrize("scene", [0, 9])  # val: a turn, and following a car (the ego moves in both)
+def test_shipped_dima_tiny_plans_a_scene_in_dual_mode(scene):
+    """artifacts/dima_tiny on a real server, one vehicle streaming a val scene's keyframes: both
+    heads' dual plans follow the expert within a third of what standing still would miss by (a
+    graph that plans blind, or a head fed features it never saw, misses by about as much)."""
+    samples = SceneRenderer((225, 400)).samples(make_scene("val", scene, 0), qa=False)
+    settings = Settings(model_dir=ARTIFACTS, models=["dima_tiny"], ort_threads=1, warmup_runs=1)
+    errors, mllm_errors, still = [], [], []
+    with Server(settings) as server:
+        for i, sample in enumerate(samples):
+            frame = {}
+            for cam, img in zip(CAMERAS, sample["images"], strict=True):
+                buf = io.BytesIO()
+                Image.fromarray(img).save(buf, format="JPEG", quality=90)
+                frame[cam] = buf.getvalue()
+            meta = {"command": COMMANDS[int(sample["command"])], "stream_id": "car", "timestamp": 0.5 * i}
+            r = post(server, frame, {"model": "dima_tiny", "mode": "dual"}, meta)
+            assert r.status_code == 200, r.text
+            out, expert = r.json(), sample["ego_future"]
+            mllm = np.array([[w["x"], w["y"]] for w in out["mllm_waypoints"]])
+            errors.append(np.linalg.norm(waypoints(out) - expert, axis=1).mean())
+            mllm_errors.append(np.linalg.norm(mllm - expert, axis=1).mean())
+            still.append(np.linalg.norm(expert, axis=1).mean())
+    assert out["used_previous_frame"] and out["mode"] == "dual"
+    assert np.mean(errors) < np.mean(still) / 3 and np.mean(mllm_errors) < np.mean(still) / 3

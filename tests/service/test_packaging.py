@@ -44,7 +44,8 @@ def test_dockerfile_matches_make_serve():
     assert re.search(r"^USER (?!root)\w+", docker, re.M) and "HEALTHCHECK" in docker and "/healthz" in docker
     for package in ("model", "service"):
         assert re.search(rf"^COPY {package} \./{package}$", docker, re.M), package
-    for name in Settings().models:  # the models `make serve` serves
+    # the models `make serve` serves, and DiMA-Tiny for dual mode (DIMA_MODELS adds it)
+    for name in [*Settings().models, "dima_tiny"]:
         listed = json.loads((ROOT / "artifacts" / name / "manifest.json").read_text())["files"]
         for f in ("manifest.json", *listed):  # the graphs its manifest vouches for, int8 included
             assert f"artifacts/{name}/{f}" in docker
