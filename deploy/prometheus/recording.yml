@@ -65,6 +65,11 @@ groups:
         expr: vector(0.4)
         labels:
           model: base
+      # DiMA-Tiny: its vision planner is Tiny's graph; its dual mode may cost up to twice as much
+      - record: dima:request_duration_seconds:p99_budget
+        expr: vector(0.2)
+        labels:
+          model: dima_tiny
 
       # /ask and /v1/chat/completions (the MLLM, with --ask true): what LLM servers chart.
       - record: dima:ask_time_to_first_token_seconds:p50_1m
