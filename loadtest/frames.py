@@ -23,9 +23,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from model.world.camera import CAMERAS
+from model.world.scenes import FRAMES as KEYFRAMES  # what one world scene holds, sent in a loop
 
 CAMERA_SIZE = (900, 1600)  # H, W of a nuScenes camera
-KEYFRAMES = 10  # what one world scene holds
 _EXT = {"jpg": "image/jpeg", "png": "image/png"}
 
 

@@ -17,8 +17,7 @@ from model.nuscenes.convert import Converter
 from model.nuscenes.devkit import DatasetError
 from model.world.camera import CAMERAS
 from model.world.classes import COMMANDS
-
-KEYFRAMES = 10  # what the load tests send in a loop (loadtest/frames.py)
+from model.world.scenes import FRAMES as KEYFRAMES  # a world scene's length: the load tests loop over it
 
 
 def scene_index(conv: Converter, scene: str) -> int:
