@@ -13,10 +13,9 @@ from model.dima.checkpoint import load_dima
 
 
 @pytest.fixture(scope="module")
-def dual_folder(dima_run, tmp_path_factory):
-    out = tmp_path_factory.mktemp("dual")
-    assert main(["--checkpoint", str(dima_run), "--out", str(out)]) == 0
-    return out
+def dual_folder(dual_repo):
+    """The session's ``python -m export.dual`` of the two-step DiMA run (tests/conftest.py)."""
+    return dual_repo / "dima_tiny"
 
 
 def test_dual_onnx_matches_pytorch_at_batch_1_and_3(dual_folder, dima_run):

@@ -2,26 +2,18 @@
 
 import json
 import math
-from dataclasses import replace
+import shutil
 
 import pytest
-import torch
 
-from export.__main__ import main as export
 from export.quantize import INT8, main
-from model.checkpoint import save_checkpoint
-from model.config import TINY
-from model.planner import Planner
 from service.models import ModelLoadError, ServedModel
 
 
-def test_int8_trial_reports_speed_and_plan_quality(make_world, tmp_path, capsys):
-    cfg = replace(TINY, image_size=(32, 48))
-    torch.manual_seed(0)
-    folder = tmp_path / "tiny"
-    save_checkpoint(tmp_path / "ckpt.pt", cfg, Planner(cfg), step=1)
-    assert export(["--checkpoint", str(tmp_path / "ckpt.pt"), "--out", str(folder)]) == 0
-    (folder / "checkpoint.pt").write_bytes((tmp_path / "ckpt.pt").read_bytes())
+def test_int8_trial_reports_speed_and_plan_quality(model_repo, make_world, tmp_path, capsys):
+    folder = tmp_path / "tiny"  # a copy: the trial writes into the folder it reads
+    shutil.copytree(model_repo / "tiny", folder)  # exported once a session (tests/conftest.py)
+    shutil.copy(model_repo / "tiny.pt", folder / "checkpoint.pt")
     data = tmp_path / "world"
     data.mkdir()
     for split in ("train", "val"):

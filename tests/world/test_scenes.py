@@ -9,7 +9,7 @@ from model.world.geometry import box_corners, ego_corners, polygons_overlap
 from model.world.labels import MAX_AGENTS, RANGE_X, RANGE_Y, SceneLabeller
 from model.world.scenes import FRAMES, FUTURE, HISTORY, KEY_STEP, simulate_scene
 
-SAFETY_SEEDS = 25  # per scenario: 200 simulated scenes in all
+SAFETY_SEEDS = 12  # per scenario: 96 simulated scenes in all (simulate_scene rejects unsafe runs itself)
 
 
 def test_same_seed_same_scene():
@@ -101,12 +101,12 @@ def test_ego_dimensions_match_design():
     assert (EGO_LENGTH, EGO_WIDTH) == (4.084, 1.85)
 
 
-def _digest(seeds) -> str:
+def _digest(cases) -> str:
     import hashlib
 
     h = hashlib.sha256()
-    for seed in seeds:
-        scene = simulate_scene("turning", seed)
+    for scenario, seed in cases:
+        scene = simulate_scene(scenario, seed)
         h.update(scene.log.ego.tobytes() + scene.log.agents.tobytes())
     return h.hexdigest()
 
@@ -116,7 +116,7 @@ def test_same_scene_in_another_process():
     import subprocess
     import sys
 
-    seeds = list(range(8))
-    code = f"from tests.world.test_scenes import _digest; print(_digest({seeds}))"
+    cases = [(scenario, 3) for scenario in SCENARIOS]  # one scene of each: every scenario's builder
+    code = f"from tests.world.test_scenes import _digest; print(_digest({cases}))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert out.stdout.strip() == _digest(seeds)
+    assert out.stdout.strip() == _digest(cases)

@@ -94,12 +94,14 @@ def test_overfits_16_pairs_and_kv_cache_matches_full_recompute(tok):
     crit = MLLMCriterion(m.cfg)
     opt = torch.optim.AdamW([p for p in m.parameters() if p.requires_grad], lr=3e-3)
     m.train()
-    for _ in range(300):
+    for _ in range(300):  # until the answers are learnt: lm_ce falls under 0.01 by about step 140
         out = m(batch["beam"], batch["input_ids"], batch["attention_mask"], batch["command"])
-        loss = crit.total(crit(out, batch))
+        losses = crit(out, batch)
         opt.zero_grad()
-        loss.backward()
+        crit.total(losses).backward()
         opt.step()
+        if losses["lm_ce"].item() < 0.01:
+            break
     m.eval()
     for i, (q, a) in enumerate(qas):
         one = {k: v[i : i + 1] for k, v in scenes.items()}
