@@ -77,3 +77,24 @@ def scenario_mix(mix: dict[str, int] | None) -> str:
     if not mix:
         return "n/a"
     return ", ".join(f"{k} {v}" for k, v in sorted(mix.items(), key=lambda kv: (-kv[1], kv[0])))
+
+
+def perception_table(rows: dict[str, dict]) -> str:
+    """Per model, its perception heads (``PerceptionMeter.summary()``): agent precision / recall
+    in all and per class (within 2 m, same class), map Chamfer and recall; n/a where a head
+    predicted nothing of a class, or a report was written before the meter kept it."""
+
+    def pr(p: float | None, r: float | None) -> str:
+        return " / ".join("n/a" if v is None else f"{v:.2f}" for v in (p, r))
+
+    classes = list(dict.fromkeys(c for p in rows.values() for c in p.get("per_class", {})))
+    head = "| Model | agents P / R | " + " | ".join(f"{c} P / R" for c in classes)
+    lines = [head + " | map Chamfer (m) | map recall |", "|---" + "|---:" * (len(classes) + 3) + "|"]
+    for model, p in rows.items():
+        per = p.get("per_class", {})
+        cells = [pr(p["agent_precision"], p["agent_recall"])]
+        cells += [pr(per[c]["precision"], per[c]["recall"]) if c in per else "n/a" for c in classes]
+        cells += ["n/a" if p["map_chamfer_m"] is None else f"{p['map_chamfer_m']:.2f}",
+                  "n/a" if p["map_recall"] is None else f"{p['map_recall']:.2f}"]  # fmt: skip
+        lines.append(f"| {model} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"

@@ -27,7 +27,7 @@ import numpy as np
 from model.evaluate import CV, headline_name
 from model.frame_values import unpack
 from model.metrics import COLLISION_NAMES, PROTOCOL_COLLISION, PROTOCOLS, metric_table
-from model.report_tables import headline_table, paired_lines, reaction_table, scenario_mix
+from model.report_tables import headline_table, paired_lines, perception_table, reaction_table, scenario_mix
 
 BEGIN = "<!-- RESULTS:BEGIN (python -m model.results --write docs/results.md) -->"  # the full tables
 HEADLINE_BEGIN = "<!-- RESULTS:BEGIN (python -m model.results --headline --write README.md) -->"
@@ -35,6 +35,7 @@ END = "<!-- RESULTS:END -->"
 # a stage-2 model's folder also holds its other branches' reports and its control's (model.evaluate)
 EVAL_FILES = ("eval.json", "eval_dual.json", "eval_mllm.json", "eval_control.json", "eval_blank.json")
 VQA_FILE = "eval_vqa.json"  # model.evaluate_vqa's report of an MLLM
+PERCEPTION_FILES = ("eval.json", "eval_control.json")  # a planner's own heads: its other branches share them
 
 
 def load_reports(artifacts: Path) -> list[dict]:
@@ -159,6 +160,12 @@ def render(artifacts: Path, headline: bool = False) -> str:
                      "least 1 m against constant velocity over 3 s where the plan slows as much, 95% "
                      "interval over scenes:\n\n")  # fmt: skip
         parts.append(reaction_table(rows, names))
+        seen = {r["model"]: r["perception"] for r in reports
+                if r["_file"].endswith(PERCEPTION_FILES) and r.get("perception")}  # fmt: skip
+        if seen:
+            parts.append(f"\nPerception heads on {split} (score >= 0.3; agents within 2 m and of the same "
+                         "class, map polylines within 1.5 m), precision / recall:\n\n")  # fmt: skip
+            parts.append(perception_table(seen))
     for path in sorted(artifacts.glob(f"*/{VQA_FILE}")):  # the MLLMs: VQA and their planning head
         from model.mllm.report import vqa_section  # only where an MLLM has been evaluated
 

@@ -5,6 +5,7 @@ import json
 from pathlib import Path
 
 from model.evaluate import main as evaluate
+from model.report_tables import perception_table
 from model.results import BEGIN, END, HEADLINE_BEGIN, main, render
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -19,8 +20,10 @@ def test_tables_are_generated_and_checked(small_world, checkpoints, tmp_path, ca
     block = render(tmp_path / "artifacts")
     n = len(json.loads((art / "eval.json").read_text())["results"])  # subsets
     for row in ("| constant velocity |", "| AD-MLP |", "| tiny |", "| tiny (blank cameras) |"):
-        # the headline table, both protocols on every subset, the tagged splits, the reaction split
-        assert block.count(row) == 1 + 2 * n + 2, row
+        # the headline table, both protocols on every subset, the tagged splits, the reaction split,
+        # and for the planner's own report (not its blank-camera run) the perception heads' table
+        assert block.count(row) == 1 + 2 * n + 2 + (row == "| tiny |"), row
+    assert "Perception heads on val" in block and "| Model | agents P / R | car P / R |" in block
     assert "turning" in block and "Reaction split on every" in block
     assert "vad protocol, VAD collision" in block and "standard protocol, exact collision" in block
     assert block.index("Headline: val less zero-shot") < block.index("val (")
@@ -93,3 +96,15 @@ def test_readme_tables_match_the_shipped_evaluations(capsys):
     assert main([*art, "--headline", "--check", str(ROOT / "README.md")]) == 0
     assert main([*art, "--check", str(ROOT / "docs" / "results.md")]) == 0
     capsys.readouterr()
+
+
+def test_perception_table_says_n_a_where_a_head_predicted_nothing():
+    seen = {"a": {"agent_precision": 0.5, "agent_recall": 0.25, "map_chamfer_m": 1.234, "map_recall": 0.5,
+                  "per_class": {"car": {"precision": 0.5, "recall": 0.25},
+                                "cyclist": {"precision": None, "recall": 0.0}}},
+            "old": {"agent_precision": None, "agent_recall": 0.0, "map_chamfer_m": None,
+                    "map_recall": None}}  # fmt: skip
+    lines = perception_table(seen).splitlines()
+    assert lines[0] == "| Model | agents P / R | car P / R | cyclist P / R | map Chamfer (m) | map recall |"
+    assert lines[2] == "| a | 0.50 / 0.25 | 0.50 / 0.25 | n/a / 0.00 | 1.23 | 0.50 |"
+    assert lines[3] == "| old | n/a / 0.00 | n/a | n/a | n/a | n/a |"
