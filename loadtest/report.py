@@ -48,7 +48,7 @@ def _best_fps(models: dict, name: str) -> float | None:
 def dual_costs(models: dict) -> dict[str, dict]:
     """For each model measured in both modes (``NAME`` and ``NAME:dual``): dual's p50 at one user
     over its vision p50, the same of the server's inference alone (decoding and HTTP cost both
-    modes alike), and its best closed-loop throughput over vision's."""
+    modes alike), and each mode's best closed-loop throughput."""
     costs = {}
     for label, m in models.items():
         vision = m.get("model", label)
@@ -66,7 +66,6 @@ def dual_costs(models: dict) -> dict[str, dict]:
             "dual_over_vision_inference": di / vi if di and vi else None,
             "vision_best_fps": vf,
             "dual_best_fps": df,
-            "vision_over_dual_fps": vf / df if vf and df else None,
         }
     return costs
 

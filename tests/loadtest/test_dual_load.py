@@ -8,7 +8,7 @@ import pytest
 from loadtest.__main__ import main
 from loadtest.cli import parser
 from loadtest.targets import Mode, Target, served, targets
-from tests.loadtest.conftest import FRAME_SIZE
+from tests.loadtest.conftest import smoke_compare
 
 
 def test_targets_parse_models_and_modes():
@@ -36,12 +36,7 @@ def test_dual_of_a_model_without_dual_onnx_is_refused(model_repo, tmp_path, caps
 @pytest.fixture(scope="module")
 def dual_smoke(dual_repo, frame_cache, tmp_path_factory):
     out = tmp_path_factory.mktemp("dual_report")
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setenv("DIMA_LOADTEST_CACHE", str(frame_cache))
-        size = f"{FRAME_SIZE[0]}x{FRAME_SIZE[1]}"
-        rc = main(["compare", "--smoke", "--models", "dima_tiny,dima_tiny:dual", "--threads", "1",
-                   "--model-dir", str(dual_repo), "--frame-size", size, "--out", str(out)])  # fmt: skip
-    assert rc == 0
+    smoke_compare("dima_tiny,dima_tiny:dual", dual_repo, frame_cache, out)
     return out
 
 

@@ -20,19 +20,14 @@ from loadtest.server import unused_port as free_port
 from loadtest.stats import summarize
 from model.world.camera import CAMERAS
 from service.settings import Settings
-from tests.loadtest.conftest import FRAME_SIZE
+from tests.loadtest.conftest import FRAME_SIZE, smoke_compare
 from tests.service.conftest import Server
 
 
 @pytest.fixture(scope="module")
 def smoke(model_repo, frame_cache, tmp_path_factory):
     out = tmp_path_factory.mktemp("report")
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setenv("DIMA_LOADTEST_CACHE", str(frame_cache))
-        size = f"{FRAME_SIZE[0]}x{FRAME_SIZE[1]}"
-        rc = main(["compare", "--smoke", "--models", "tiny,base", "--model-dir", str(model_repo),
-                   "--threads", "1", "--frame-size", size, "--out", str(out)])  # fmt: skip
-    assert rc == 0
+    smoke_compare("tiny,base", model_repo, frame_cache, out)
     return out
 
 

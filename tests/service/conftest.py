@@ -20,19 +20,21 @@ from service.app import create_app
 from service.settings import Settings
 
 
+def jpeg_frame(images) -> dict[str, bytes]:
+    """A sample's six images [6, H, W, 3] -> {camera: JPEG bytes}, as a camera rig sends them."""
+    frame = {}
+    for cam, img in zip(CAMERAS, images, strict=True):
+        buf = io.BytesIO()
+        Image.fromarray(img).save(buf, format="JPEG", quality=90)
+        frame[cam] = buf.getvalue()
+    return frame
+
+
 @pytest.fixture(scope="session")
 def scene_jpegs():
     """Ten keyframes of one scene at 225x400 (16:9, as a camera), each {camera: JPEG bytes}."""
     samples = SceneRenderer((225, 400)).samples(make_scene("val", 3, 0), qa=False)
-    frames = []
-    for s in samples:
-        frame = {}
-        for cam, img in zip(CAMERAS, s["images"], strict=True):
-            buf = io.BytesIO()
-            Image.fromarray(img).save(buf, format="JPEG", quality=90)
-            frame[cam] = buf.getvalue()
-        frames.append(frame)
-    return frames
+    return [jpeg_frame(s["images"]) for s in samples]
 
 
 def free_port() -> int:

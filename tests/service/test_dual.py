@@ -3,19 +3,16 @@ both branches (the vision head's plan and the MLLM head's, from the max-pooled f
 the stream state as vision mode does, and says so in /v1/models; a model without dual.onnx
 answers 409 and goes on serving; and the shipped DiMA-Tiny plans a real scene in dual mode."""
 
-import io
 from pathlib import Path
 
 import httpx
 import numpy as np
 import pytest
-from PIL import Image
 
-from model.world.camera import CAMERAS
 from model.world.classes import COMMANDS
 from model.world.dataset import SceneRenderer, make_scene
 from service.settings import Settings
-from tests.service.conftest import Server, multipart, waypoints
+from tests.service.conftest import Server, jpeg_frame, multipart, waypoints
 
 ARTIFACTS = Path(__file__).resolve().parents[2] / "artifacts"
 
@@ -79,13 +76,8 @@ def test_shipped_dima_tiny_plans_a_scene_in_dual_mode(scene):
     errors, mllm_errors, still = [], [], []
     with Server(settings) as server:
         for i, sample in enumerate(samples):
-            frame = {}
-            for cam, img in zip(CAMERAS, sample["images"], strict=True):
-                buf = io.BytesIO()
-                Image.fromarray(img).save(buf, format="JPEG", quality=90)
-                frame[cam] = buf.getvalue()
             meta = {"command": COMMANDS[int(sample["command"])], "stream_id": "car", "timestamp": 0.5 * i}
-            r = post(server, frame, {"model": "dima_tiny", "mode": "dual"}, meta)
+            r = post(server, jpeg_frame(sample["images"]), {"model": "dima_tiny", "mode": "dual"}, meta)
             assert r.status_code == 200, r.text
             out, expert = r.json(), sample["ego_future"]
             mllm = np.array([[w["x"], w["y"]] for w in out["mllm_waypoints"]])
