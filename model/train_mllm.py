@@ -42,6 +42,11 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument(
         "--init-mllm", metavar="CKPT", help="warm start from this MLLM (adding a fresh tag pointer)"
     )
+    p.add_argument(
+        "--init-lm", metavar="CKPT",
+        help="another encoder's MLLM: its tokenizer, LM and LLM planning head warm-start this one; the "
+             "Q-formers and tag pointer, which read the encoder's tokens, start fresh",
+    )  # fmt: skip
     p.add_argument("--no-tag-pointer", action="store_true", help="the LM reads object tags as text alone")
     p.add_argument("--lm-hidden", type=int, default=LMConfig.hidden)
     p.add_argument("--lm-layers", type=int, default=LMConfig.layers)
@@ -75,6 +80,8 @@ def setup(args, out_dir: Path, reader: WorldReader):
 
     planner_state = torch.load(args.init_from, map_location="cpu", weights_only=False)
     planner_cfg = config_from(planner_state)
+    if args.init_lm:
+        return *transplant(args.init_lm, planner_cfg, planner_state["model"], not args.no_tag_pointer), None
     if args.lm:
         tokenizer = load_tokenizer(args.lm)
     else:
@@ -83,18 +90,42 @@ def setup(args, out_dir: Path, reader: WorldReader):
         tokenizer.save_pretrained(out_dir / "tokenizer")
     lm = LMConfig(hidden=args.lm_hidden, layers=args.lm_layers, heads=args.lm_heads, ffn=args.lm_ffn,
                   vocab_size=len(tokenizer), pretrained=str(args.lm) if args.lm else None)  # fmt: skip
-    cfg = MLLMConfig(
+    cfg = replace(over_encoder(MLLMConfig(lm=lm), planner_cfg), tag_pointer=not args.no_tag_pointer)
+    model = build_mllm(cfg, planner_cfg, tokenizer)
+    model.planner.load_state_dict(planner_state["model"])
+    return model, tokenizer, None
+
+
+def over_encoder(cfg: MLLMConfig, planner_cfg: PlannerConfig) -> MLLMConfig:
+    """``cfg`` sized to read ``planner_cfg``'s BEAM tokens: their width and how many of each kind."""
+    return replace(
+        cfg,
         name=f"mllm_{planner_cfg.name}",
         token_dim=planner_cfg.dim,
         bev_tokens=planner_cfg.bev_size[0] * planner_cfg.bev_size[1],
         agent_tokens=planner_cfg.agent_queries,
         map_tokens=planner_cfg.map_queries,
-        tag_pointer=not args.no_tag_pointer,
-        lm=lm,
     )
+
+
+# what reads the LM's width only, so it carries over to an encoder of another width
+LANGUAGE_SIDE = ("lm.", "plan_token", "plan_head.", "adapter.kind.")
+
+
+def transplant(path: str, planner_cfg: PlannerConfig, planner_weights: dict, tag_pointer: bool):
+    """(model, tokenizer): a fresh MLLM over ``planner_cfg``'s encoder whose language side (the
+    tokenizer, the LM, the PLAN token and LLM planning head) comes from the MLLM at ``path``."""
+    _, tokenizer, state = load_mllm(path)
+    cfg = replace(over_encoder(MLLMConfig.from_dict(state["config"]), planner_cfg), tag_pointer=tag_pointer)
     model = build_mllm(cfg, planner_cfg, tokenizer)
-    model.planner.load_state_dict(planner_state["model"])
-    return model, tokenizer, None
+    model.planner.load_state_dict(planner_weights)
+    language = {k: v for k, v in state["model"].items() if k.startswith(LANGUAGE_SIDE)}
+    missing, unexpected = model.load_state_dict(language, strict=False)
+    if unexpected or any(k.startswith(LANGUAGE_SIDE) for k in missing):
+        raise ValueError(
+            f"{path}: its language side does not fit (missing {missing[:3]}, unexpected {unexpected[:3]})"
+        )
+    return model, tokenizer
 
 
 def warm_start(path: str, tag_pointer: bool):
@@ -121,7 +152,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"--lm: {err}", file=sys.stderr)
         return 2
     for path, what in ((args.init_from, "--init-from: no checkpoint"), (lm_path, "--lm: no language model"),
-                       (args.init_mllm, "--init-mllm: no checkpoint")):  # fmt: skip
+                       (args.init_mllm, "--init-mllm: no checkpoint"),
+                       (args.init_lm, "--init-lm: no checkpoint")):  # fmt: skip
         if path and not Path(path).exists():
             print(f"{what} at {path}", file=sys.stderr)
             return 2

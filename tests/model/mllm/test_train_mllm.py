@@ -1,11 +1,16 @@
 """model.train_mllm end to end on the small world: resume is exact, the LoRA path trains only the
 adapters (and the Q-formers and heads), and the CLI refuses what it cannot use."""
 
+from dataclasses import replace
+
 import torch
 from transformers import LlamaConfig, LlamaForCausalLM
 
+from model.checkpoint import save_checkpoint
+from model.config import BASE
 from model.mllm.checkpoint import load_mllm
 from model.mllm.tokenizer import train_tokenizer
+from model.planner import Planner
 from model.train_mllm import main
 
 from .conftest import SMALL_LM
@@ -55,6 +60,37 @@ def test_lora_path_trains_only_the_adapters(mllm_world, encoder_ckpt, tmp_path):
               for k, v in model.lm.state_dict().items() if "lora_" not in k}  # fmt: skip
     for k, v in base.items():
         torch.testing.assert_close(merged[k], v, msg=k)  # frozen: the base weights did not move
+
+
+def test_init_lm_carries_the_language_side_to_a_wider_encoder(mllm_world, mllm_run, tmp_path):
+    cfg = replace(
+        BASE, image_size=(32, 48)
+    )  # 160-wide tokens, a 30x15 grid: Tiny's Q-formers cannot read them
+    torch.manual_seed(0)
+    save_checkpoint(tmp_path / "base.pt", cfg, Planner(cfg), step=1)
+    out = tmp_path / "mllm_base"
+    assert (
+        main(
+            _args(
+                mllm_world, tmp_path / "base.pt", out, "--steps", "1", "--lr", "0", "--init-lm", str(mllm_run)
+            )
+        )
+        == 0
+    )
+    donor, donor_tok, _ = load_mllm(mllm_run)
+    model, tok, state = load_mllm(out / "checkpoint.pt")
+    assert model.cfg.name == "mllm_base" and model.cfg.token_dim == 160 and model.cfg.bev_tokens == 450
+    assert state["encoder"]["version"].startswith("base-step1-")
+    assert tok.get_vocab() == donor_tok.get_vocab()
+    old, new = donor.state_dict(), model.state_dict()
+    carried = [k for k in new if k.startswith(("lm.", "plan_head.", "plan_token"))]
+    assert carried
+    for k in carried:  # a learning rate of 0: still the donor's
+        torch.testing.assert_close(new[k], old[k], msg=k)
+    assert new["adapter.qformers.bev.token_pos"].shape == (450, 160)
+    encoder = torch.load(tmp_path / "base.pt", weights_only=False)["model"]
+    for k, v in encoder.items():  # over the encoder it was given
+        torch.testing.assert_close(new[f"planner.{k}"], v, msg=k)
 
 
 def test_refuses_missing_inputs(mllm_world, encoder_ckpt, tmp_path, capsys):
