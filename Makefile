@@ -8,7 +8,7 @@ STAMP  := $(VENV)/.installed-$(subst $(comma),-,$(EXTRAS))
 NUSC_STAMP := $(VENV)/.installed-nuscenes
 
 .PHONY: install test lint serve data preview bench-world train-tiny train-base train-ad_mlp \
-        ship-ad_mlp results latency bench-service profile-service loadtest fuzz clean train-mllm ship-mllm train-dima-tiny train-control-tiny ship-dima-tiny loadtest-dual bench-mllm smollm2 export-mllm bench-ask loadtest-ask  # ship-% is a pattern rule: make skips those for .PHONY names
+        ship-ad_mlp results latency bench-service profile-service loadtest fuzz clean train-mllm ship-mllm loadtest-dual bench-mllm smollm2 export-mllm bench-ask loadtest-ask  # ship-% is a pattern rule: make skips those for .PHONY names
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -105,30 +105,32 @@ bench-mllm: $(STAMP)
 # from the same init on the same batches for the same steps, without the MLLM).
 # artifacts/dima_tiny is the 1,000-step run (67 minutes on one core); its control took 27.5.
 STAGE2_STEPS ?= 1000
-train-dima-tiny: $(STAMP)
-	$(PY) -m model.train_dima --init-from artifacts/tiny/checkpoint.pt --init-mllm artifacts/mllm_tiny/checkpoint.pt \
-		--data $(DATA) --out $(RUNS)/dima_tiny --steps $(STAGE2_STEPS) $(RESUME)
+# NAME is tiny or base: DiMA over artifacts/NAME and the MLLM trained over its encoder
+# (artifacts/mllm_NAME), e.g. `make train-dima-tiny`, `make ship-dima-tiny`
+train-dima-%: $(STAMP)
+	$(PY) -m model.train_dima --init-from artifacts/$*/checkpoint.pt --init-mllm artifacts/mllm_$*/checkpoint.pt \
+		--data $(DATA) --out $(RUNS)/dima_$* --steps $(STAGE2_STEPS) $(RESUME)
 
-train-control-tiny: $(STAMP)
-	$(PY) -m model.train_dima --init-from artifacts/tiny/checkpoint.pt --init-mllm artifacts/mllm_tiny/checkpoint.pt \
-		--data $(DATA) --out $(RUNS)/tiny_control --steps $(STAGE2_STEPS) --control $(RESUME)
+train-control-%: $(STAMP)
+	$(PY) -m model.train_dima --init-from artifacts/$*/checkpoint.pt --init-mllm artifacts/mllm_$*/checkpoint.pt \
+		--data $(DATA) --out $(RUNS)/$*_control --steps $(STAGE2_STEPS) --control $(RESUME)
 
-# artifacts/dima_tiny from those two runs: the vision planner as a stage-1 checkpoint and its
+# artifacts/dima_NAME from those two runs: the vision planner as a stage-1 checkpoint and its
 # planner.onnx (served as any planner), dual.onnx, each branch's evaluation, and the control's
 # beside them with the paired comparison
-ship-dima-tiny: $(STAMP)
-	$(PY) -m model.dima.checkpoint $(RUNS)/dima_tiny/checkpoint.pt --planner $(RUNS)/dima_tiny/planner.pt
-	$(PY) -m model.dima.checkpoint $(RUNS)/tiny_control/checkpoint.pt --planner $(RUNS)/tiny_control/planner.pt
-	$(MAKE) ship-dima_tiny RUNS=$(RUNS) DATA=$(DATA) SHIP_FROM=planner.pt
-	$(PY) -m export.dual --checkpoint $(RUNS)/dima_tiny/checkpoint.pt --out artifacts/dima_tiny
-	$(PY) -m model.evaluate --checkpoint $(RUNS)/dima_tiny/checkpoint.pt --data $(DATA) --branch dual \
-		--json artifacts/dima_tiny/eval_dual.json --markdown artifacts/dima_tiny/eval_dual.md
-	$(PY) -m model.evaluate --checkpoint $(RUNS)/dima_tiny/checkpoint.pt --data $(DATA) --branch mllm \
-		--json artifacts/dima_tiny/eval_mllm.json --markdown artifacts/dima_tiny/eval_mllm.md
-	$(PY) -m model.evaluate --checkpoint $(RUNS)/tiny_control/planner.pt --data $(DATA) \
-		--json artifacts/dima_tiny/eval_control.json --markdown artifacts/dima_tiny/eval_control.md
-	$(PY) -m model.compare --base artifacts/dima_tiny/eval_control.json --model artifacts/dima_tiny/eval.json \
-		--json artifacts/dima_tiny/compare.json --markdown artifacts/dima_tiny/compare.md
+ship-dima-%: $(STAMP)
+	$(PY) -m model.dima.checkpoint $(RUNS)/dima_$*/checkpoint.pt --planner $(RUNS)/dima_$*/planner.pt
+	$(PY) -m model.dima.checkpoint $(RUNS)/$*_control/checkpoint.pt --planner $(RUNS)/$*_control/planner.pt
+	$(MAKE) ship-dima_$* RUNS=$(RUNS) DATA=$(DATA) SHIP_FROM=planner.pt
+	$(PY) -m export.dual --checkpoint $(RUNS)/dima_$*/checkpoint.pt --out artifacts/dima_$*
+	$(PY) -m model.evaluate --checkpoint $(RUNS)/dima_$*/checkpoint.pt --data $(DATA) --branch dual \
+		--json artifacts/dima_$*/eval_dual.json --markdown artifacts/dima_$*/eval_dual.md
+	$(PY) -m model.evaluate --checkpoint $(RUNS)/dima_$*/checkpoint.pt --data $(DATA) --branch mllm \
+		--json artifacts/dima_$*/eval_mllm.json --markdown artifacts/dima_$*/eval_mllm.md
+	$(PY) -m model.evaluate --checkpoint $(RUNS)/$*_control/planner.pt --data $(DATA) \
+		--json artifacts/dima_$*/eval_control.json --markdown artifacts/dima_$*/eval_control.md
+	$(PY) -m model.compare --base artifacts/dima_$*/eval_control.json --model artifacts/dima_$*/eval.json \
+		--json artifacts/dima_$*/compare.json --markdown artifacts/dima_$*/compare.md
 
 # the MLLM for /ask without torch: artifacts/mllm_tiny/mllm/ (checked against PyTorch), its speed
 # against PyTorch eager, and /ask under load beside /plan

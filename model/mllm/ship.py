@@ -33,22 +33,25 @@ FROM_CHECKPOINT = {"lm_hidden", "lm_layers", "lm_heads", "lm_ffn", "vocab_size",
 
 
 def training_command(args: dict) -> str:
-    skip = {"resume"} | (FROM_CHECKPOINT if args.get("init_mllm") else set())
+    skip = {"resume"} | (FROM_CHECKPOINT if args.get("init_mllm") or args.get("init_lm") else set())
     given = {k: v for k, v in args.items() if v not in (None, False) and k not in skip}
     flags = (f"--{k.replace('_', '-')} {v}" for k, v in given.items())
     return "python -m model.train_mllm " + " ".join(flags)
 
 
 def warm_start(args: dict) -> dict:
-    """The run a warm start began from (its step and command), where its checkpoint is at hand."""
-    path = args.get("init_mllm")
+    """The run a warm start began from (its step and command), where its checkpoint is at hand;
+    ``language_from`` when only its language side was taken (``--init-lm``, another encoder)."""
+    key, path = next(((k, args[k]) for k in ("init_mllm", "init_lm") if args.get(k)), (None, None))
     if not path or not Path(path).is_file():
         return {}
     import torch
 
     state = torch.load(path, map_location="cpu", weights_only=False)
-    return {"warm_start": {"from": path, "step": state["step"], "sha256": sha256(path),
-                           "training_command": training_command(state.get("args", {}))}}  # fmt: skip
+    origin = {"from": path, "step": state["step"], "sha256": sha256(path)}
+    if "args" in state:
+        origin["training_command"] = training_command(state["args"])
+    return {"warm_start" if key == "init_mllm" else "language_from": origin}
 
 
 def ship(src: Path, out: Path) -> dict:

@@ -8,7 +8,9 @@ from transformers import LlamaConfig, LlamaForCausalLM
 
 from model.checkpoint import save_checkpoint
 from model.config import BASE
+from model.mllm.cache import sha256
 from model.mllm.checkpoint import load_mllm
+from model.mllm.ship import ship
 from model.mllm.tokenizer import train_tokenizer
 from model.planner import Planner
 from model.train_mllm import main
@@ -91,6 +93,11 @@ def test_init_lm_carries_the_language_side_to_a_wider_encoder(mllm_world, mllm_r
     encoder = torch.load(tmp_path / "base.pt", weights_only=False)["model"]
     for k, v in encoder.items():  # over the encoder it was given
         torch.testing.assert_close(new[f"planner.{k}"], v, msg=k)
+    shipped = ship(
+        out / "checkpoint.pt", tmp_path / "shipped"
+    )  # the manifest says where its language came from
+    assert shipped["language_from"]["sha256"] == sha256(mllm_run) and "warm_start" not in shipped
+    assert "--init-lm" in shipped["training_command"] and "--lm-layers" not in shipped["training_command"]
 
 
 def test_refuses_missing_inputs(mllm_world, encoder_ckpt, tmp_path, capsys):
