@@ -8,7 +8,7 @@ STAMP  := $(VENV)/.installed-$(subst $(comma),-,$(EXTRAS))
 NUSC_STAMP := $(VENV)/.installed-nuscenes
 
 .PHONY: install test lint serve data preview bench-world train-tiny train-base train-ad_mlp \
-        ship-ad_mlp results latency bench-service profile-service loadtest fuzz clean train-mllm ship-mllm loadtest-dual bench-mllm smollm2 export-mllm bench-ask loadtest-ask  # ship-% is a pattern rule: make skips those for .PHONY names
+        ship-ad_mlp results latency bench-service profile-service loadtest fuzz clean train-mllm train-mllm-base ship-mllm loadtest-dual bench-mllm smollm2 export-mllm bench-ask loadtest-ask  # ship-% is a pattern rule: make skips those for .PHONY names
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -90,6 +90,13 @@ train-mllm: $(STAMP)
 		--lm-layers 4 --steps 4500 --no-tag-pointer $(RESUME)
 	$(PY) -m model.train_mllm --init-from artifacts/tiny/checkpoint.pt --data $(DATA) --out $(MLLM_RUN) \
 		--init-mllm $(RUNS)/mllm_tiny/checkpoint.pt --steps 2200 --lr 4e-4 $(RESUME)
+
+# The MLLM over Base's encoder, which DiMA-Base starts from (make train-dima-base): mllm_tiny's
+# language side (tokenizer, LM, LLM planning head) warm-starts it; its Q-formers and tag pointer
+# learn Base's 160-wide tokens (2,000 steps, 36 minutes on one core after 15 to cache the tokens)
+train-mllm-base: $(STAMP)
+	$(PY) -m model.train_mllm --init-from artifacts/base/checkpoint.pt --init-lm artifacts/mllm_tiny/checkpoint.pt \
+		--data $(DATA) --out $(RUNS)/mllm_base --steps 2000 --lr 4e-4 $(RESUME)
 
 ship-mllm: $(STAMP)
 	$(PY) -m model.mllm.ship --checkpoint $(MLLM_RUN)/checkpoint.pt --out artifacts/mllm_tiny
