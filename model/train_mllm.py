@@ -81,7 +81,8 @@ def setup(args, out_dir: Path, reader: WorldReader):
     planner_state = torch.load(args.init_from, map_location="cpu", weights_only=False)
     planner_cfg = config_from(planner_state)
     if args.init_lm:
-        return *transplant(args.init_lm, planner_cfg, planner_state["model"], not args.no_tag_pointer), None
+        encoder = (planner_cfg, planner_state["model"])
+        return *warm_start(args.init_lm, not args.no_tag_pointer, encoder), None
     if args.lm:
         tokenizer = load_tokenizer(args.lm)
     else:
@@ -112,30 +113,24 @@ def over_encoder(cfg: MLLMConfig, planner_cfg: PlannerConfig) -> MLLMConfig:
 LANGUAGE_SIDE = ("lm.", "plan_token", "plan_head.", "adapter.kind.")
 
 
-def transplant(path: str, planner_cfg: PlannerConfig, planner_weights: dict, tag_pointer: bool):
-    """(model, tokenizer): a fresh MLLM over ``planner_cfg``'s encoder whose language side (the
-    tokenizer, the LM, the PLAN token and LLM planning head) comes from the MLLM at ``path``."""
-    _, tokenizer, state = load_mllm(path)
-    cfg = replace(over_encoder(MLLMConfig.from_dict(state["config"]), planner_cfg), tag_pointer=tag_pointer)
-    model = build_mllm(cfg, planner_cfg, tokenizer)
-    model.planner.load_state_dict(planner_weights)
-    language = {k: v for k, v in state["model"].items() if k.startswith(LANGUAGE_SIDE)}
-    missing, unexpected = model.load_state_dict(language, strict=False)
-    if unexpected or any(k.startswith(LANGUAGE_SIDE) for k in missing):
-        raise ValueError(
-            f"{path}: its language side does not fit (missing {missing[:3]}, unexpected {unexpected[:3]})"
-        )
-    return model, tokenizer
-
-
-def warm_start(path: str, tag_pointer: bool):
+def warm_start(path: str, tag_pointer: bool, encoder: tuple[PlannerConfig, dict] | None = None):
     """(model, tokenizer): the MLLM at ``path``, its weights, tokenizer and scene encoder, with a
-    freshly initialised tag pointer added if asked for."""
+    freshly initialised tag pointer added if asked for. With ``encoder`` (another encoder's config
+    and weights) only its language side (``LANGUAGE_SIDE``) is kept, and the Q-formers that read the
+    encoder's tokens start fresh too."""
     _, tokenizer, state = load_mllm(path)
     cfg = replace(MLLMConfig.from_dict(state["config"]), tag_pointer=tag_pointer)
-    model = build_mllm(cfg, PlannerConfig.from_dict(state["planner_config"]), tokenizer)
-    missing, unexpected = model.load_state_dict(state["model"], strict=False)
-    if unexpected or any(not k.startswith("pointer.") for k in missing):
+    planner_cfg = PlannerConfig.from_dict(state["planner_config"])
+    weights, fresh = state["model"], ("pointer.",)  # what may be missing: it starts fresh
+    if encoder is not None:
+        planner_cfg, planner_weights = encoder
+        cfg = over_encoder(cfg, planner_cfg)
+        weights = {k: v for k, v in weights.items() if k.startswith(LANGUAGE_SIDE)}
+        weights |= {f"planner.{k}": v for k, v in planner_weights.items()}
+        fresh = ("pointer.", "adapter.qformers.")
+    model = build_mllm(cfg, planner_cfg, tokenizer)
+    missing, unexpected = model.load_state_dict(weights, strict=False)
+    if unexpected or any(not k.startswith(fresh) for k in missing):
         raise ValueError(f"{path}: weights do not fit (missing {missing[:3]}, unexpected {unexpected[:3]})")
     return model, tokenizer
 

@@ -42,7 +42,8 @@ def training_command(args: dict) -> str:
 def warm_start(args: dict) -> dict:
     """The run a warm start began from (its step and command), where its checkpoint is at hand;
     ``language_from`` when only its language side was taken (``--init-lm``, another encoder)."""
-    key, path = next(((k, args[k]) for k in ("init_mllm", "init_lm") if args.get(k)), (None, None))
+    key = "init_mllm" if args.get("init_mllm") else "init_lm"
+    path = args.get(key)
     if not path or not Path(path).is_file():
         return {}
     import torch

@@ -65,20 +65,13 @@ def test_lora_path_trains_only_the_adapters(mllm_world, encoder_ckpt, tmp_path):
 
 
 def test_init_lm_carries_the_language_side_to_a_wider_encoder(mllm_world, mllm_run, tmp_path):
-    cfg = replace(
-        BASE, image_size=(32, 48)
-    )  # 160-wide tokens, a 30x15 grid: Tiny's Q-formers cannot read them
+    # 160-wide tokens on a 30x15 grid: Tiny's Q-formers cannot read them
+    cfg = replace(BASE, image_size=(32, 48))
     torch.manual_seed(0)
     save_checkpoint(tmp_path / "base.pt", cfg, Planner(cfg), step=1)
     out = tmp_path / "mllm_base"
-    assert (
-        main(
-            _args(
-                mllm_world, tmp_path / "base.pt", out, "--steps", "1", "--lr", "0", "--init-lm", str(mllm_run)
-            )
-        )
-        == 0
-    )
+    extra = ["--steps", "1", "--lr", "0", "--init-lm", str(mllm_run)]
+    assert main(_args(mllm_world, tmp_path / "base.pt", out, *extra)) == 0
     donor, donor_tok, _ = load_mllm(mllm_run)
     model, tok, state = load_mllm(out / "checkpoint.pt")
     assert model.cfg.name == "mllm_base" and model.cfg.token_dim == 160 and model.cfg.bev_tokens == 450
@@ -93,9 +86,8 @@ def test_init_lm_carries_the_language_side_to_a_wider_encoder(mllm_world, mllm_r
     encoder = torch.load(tmp_path / "base.pt", weights_only=False)["model"]
     for k, v in encoder.items():  # over the encoder it was given
         torch.testing.assert_close(new[f"planner.{k}"], v, msg=k)
-    shipped = ship(
-        out / "checkpoint.pt", tmp_path / "shipped"
-    )  # the manifest says where its language came from
+    # the shipped manifest says where its language came from
+    shipped = ship(out / "checkpoint.pt", tmp_path / "shipped")
     assert shipped["language_from"]["sha256"] == sha256(mllm_run) and "warm_start" not in shipped
     assert "--init-lm" in shipped["training_command"] and "--lm-layers" not in shipped["training_command"]
 
