@@ -37,8 +37,10 @@ class PlannerConfig:
     dim: int = 128  # token width of BEV, agent, map and ego tokens
     bev_size: tuple[int, int] = (20, 10)  # BEV grid (x cells, y cells) over 60 m x 30 m
     pillar_heights: tuple[float, ...] = (0.4, 1.2, 2.2)  # m, points lifted per BEV cell
+    lift_subdiv: int = 1  # pillars per cell side: s x s, folded by a learned patch embedding
     bev_layers: int = 1  # BEV self-attention layers
     agent_queries: int = 24
+    heatmap_queries: bool = False  # agent queries seeded at the dense heatmap's peaks (heatmap_queries.py)
     map_queries: int = 16
     map_points: int = 20
     decoder_layers: int = 1

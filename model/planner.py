@@ -23,6 +23,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from model.config import PlannerConfig
+from model.heatmap_queries import HeatmapQueries
 from model.odometry import GroundOdometry
 from model.projection import to_views
 from model.world.labels import RANGE_X, RANGE_Y  # perception range (DESIGN §3): the world's own
@@ -77,31 +78,44 @@ class Backbone(nn.Module):
 class BevLifter(nn.Module):
     """BEVFormer-style spatial cross-attention, simplified: each BEV cell lifts a pillar of points,
     projects them through ``ego2img`` into every view and averages the features sampled where a
-    point lands inside a view (masked elsewhere)."""
+    point lands inside a view (masked elsewhere). With ``lift_subdiv`` s > 1 a cell lifts s x s
+    pillars and a learned s x s patch embedding (a strided conv, starting as their mean) folds
+    them into its token, so an object smaller than a cell is sampled wherever it stands in it."""
 
     def __init__(self, cfg: PlannerConfig):
         super().__init__()
         nx, ny = cfg.bev_size
-        self.nx, self.ny, self.nz = nx, ny, len(cfg.pillar_heights)
-        xs = (torch.arange(nx) + 0.5) / nx * 2 * RANGE_X - RANGE_X
-        ys = (torch.arange(ny) + 0.5) / ny * 2 * RANGE_Y - RANGE_Y
+        s = cfg.lift_subdiv
+        self.nx, self.ny, self.nz, self.s = nx, ny, len(cfg.pillar_heights), s
+        xs = (torch.arange(nx * s) + 0.5) / (nx * s) * 2 * RANGE_X - RANGE_X
+        ys = (torch.arange(ny * s) + 0.5) / (ny * s) * 2 * RANGE_Y - RANGE_Y
         zs = torch.tensor(cfg.pillar_heights)
         gx, gy, gz = torch.meshgrid(xs, ys, zs, indexing="ij")
-        pts = torch.stack([gx, gy, gz, torch.ones_like(gx)], -1).reshape(-1, 4)  # [nx*ny*nz, 4]
+        pts = torch.stack([gx, gy, gz, torch.ones_like(gx)], -1).reshape(-1, 4)  # [nx*s*ny*s*nz, 4]
         self.register_buffer("points", pts, persistent=False)
         self.pos = nn.Parameter(torch.randn(cfg.dim, nx, ny) * 0.02)
+        self.fold = None
+        if s > 1:
+            self.fold = nn.Conv2d(cfg.dim, cfg.dim, s, stride=s)
+            with torch.no_grad():
+                self.fold.weight.copy_(torch.eye(cfg.dim)[:, :, None, None].expand(-1, -1, s, s) / s**2)
+                self.fold.bias.zero_()
 
     def forward(self, feats: Tensor, ego2img: Tensor, image_hw: tuple[int, int]) -> Tensor:
         """feats [B*6, C, h, w], ego2img [B, 6, 4, 4] for images of size image_hw -> BEV [B, C, nx, ny]."""
         b = ego2img.shape[0]
         c = feats.shape[1]
+        fx, fy = self.nx * self.s, self.ny * self.s
         grid, valid = to_views(ego2img, self.points, image_hw)  # [B, 6, N, 2], [B, 6, N]
         grid = grid.reshape(b * NUM_CAMS, -1, 1, 2)
         sampled = F.grid_sample(feats, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
-        sampled = sampled.reshape(b, NUM_CAMS, c, self.nx * self.ny, self.nz)  # [B, 6, C, cells, heights]
-        w = valid.reshape(b, NUM_CAMS, 1, self.nx * self.ny, self.nz).float()
-        bev = (sampled * w).sum((1, 4)) / w.sum((1, 4)).clamp(min=1.0)  # [B, C, cells]
-        return bev.reshape(b, c, self.nx, self.ny) + self.pos
+        sampled = sampled.reshape(b, NUM_CAMS, c, fx * fy, self.nz)  # [B, 6, C, pillars, heights]
+        w = valid.reshape(b, NUM_CAMS, 1, fx * fy, self.nz).float()
+        bev = (sampled * w).sum((1, 4)) / w.sum((1, 4)).clamp(min=1.0)  # [B, C, pillars]
+        bev = bev.reshape(b, c, fx, fy)
+        if self.fold is not None:
+            bev = self.fold(bev)  # [B, C, nx, ny]
+        return bev + self.pos
 
 
 class DecoderLayer(nn.Module):
@@ -128,19 +142,24 @@ def mlp(dim: int, out: int, hidden: int | None = None) -> nn.Sequential:
 
 
 class QueryDecoder(nn.Module):
-    """Learned queries decoded against the BEV tokens (agents or map elements)."""
+    """Queries decoded against the BEV tokens (agents or map elements): learned ones, or (with
+    ``learned=False``) the ones the caller seeds (``model.heatmap_queries``)."""
 
-    def __init__(self, num: int, dim: int, heads: int, layers: int):
+    def __init__(self, num: int, dim: int, heads: int, layers: int, learned: bool = True):
         super().__init__()
-        self.content = nn.Parameter(torch.randn(num, dim) * 0.02)
-        self.pos = nn.Parameter(torch.randn(num, dim) * 0.02)
+        if learned:
+            self.content = nn.Parameter(torch.randn(num, dim) * 0.02)
+            self.pos = nn.Parameter(torch.randn(num, dim) * 0.02)
         self.layers = nn.ModuleList(DecoderLayer(dim, heads) for _ in range(layers))
 
-    def forward(self, bev: Tensor, bev_pos: Tensor) -> Tensor:
-        """bev [B, M, C] -> query tokens [B, Q, C]."""
+    def forward(self, bev: Tensor, bev_pos: Tensor, seeds: tuple[Tensor, Tensor] | None = None) -> Tensor:
+        """bev [B, M, C] (and seeds: content and positions [B, Q, C]) -> query tokens [B, Q, C]."""
         b = bev.shape[0]
-        q = self.content.unsqueeze(0).expand(b, -1, -1)
-        pos = self.pos.unsqueeze(0).expand(b, -1, -1)
+        if seeds is None:
+            q = self.content.unsqueeze(0).expand(b, -1, -1)
+            pos = self.pos.unsqueeze(0).expand(b, -1, -1)
+        else:
+            q, pos = seeds
         for layer in self.layers:
             q = layer(q, pos, bev, bev_pos)
         return q
@@ -148,7 +167,7 @@ class QueryDecoder(nn.Module):
 
 ENCODER_PARTS = (
     "backbone", "lift", "temporal", "odometry", "bev_encoder", "bev_agent_head", "bev_map_head", "agents",
-    "maps", "agent_cls", "agent_box", "agent_vel", "agent_motion", "map_cls", "map_pts",
+    "maps", "seeds", "agent_cls", "agent_box", "agent_vel", "agent_motion", "map_cls", "map_pts",
 )  # fmt: skip
 HEAD_PARTS = ("motion_embed", "box_pos", "ego_query", "ego_status", "plan_layers", "plan_head")
 
@@ -196,7 +215,9 @@ class SceneEncoder(nn.Module):
         self.bev_encoder = nn.Sequential(*(Block(d, d, 1) for _ in range(cfg.bev_layers)))
         self.bev_agent_head = nn.Conv2d(d, AGENT_CLASSES, 1)  # dense auxiliary heads
         self.bev_map_head = nn.Conv2d(d, MAP_CLASSES, 1)
-        self.agents = QueryDecoder(cfg.agent_queries, d, cfg.heads, cfg.decoder_layers)
+        seeded = cfg.heatmap_queries
+        self.agents = QueryDecoder(cfg.agent_queries, d, cfg.heads, cfg.decoder_layers, learned=not seeded)
+        self.seeds = HeatmapQueries(cfg.agent_queries, d, AGENT_CLASSES, cfg.bev_size) if seeded else None
         self.maps = QueryDecoder(cfg.map_queries, d, cfg.heads, cfg.decoder_layers)
         # agent heads: class logits, box (x, y, z, log l, log w, log h, sin, cos), velocity, future offsets
         self.agent_cls = nn.Linear(d, AGENT_CLASSES)
@@ -252,11 +273,16 @@ class SceneEncoder(nn.Module):
         bev_tokens = bev.flatten(2).transpose(1, 2)  # [B, nx*ny, C]
         bev_pos = self.lift.pos.flatten(1).t().unsqueeze(0).expand(b, -1, -1)
 
-        agent_tokens = self.agents(bev_tokens, bev_pos)  # [B, Qa, C]
+        heat = self.bev_agent_head(bev)  # [B, 6, nx, ny]
+        seeds, ref = None, None
+        if self.seeds is not None:
+            *seeds, ref = self.seeds(heat, bev_tokens, bev_pos)
+        agent_tokens = self.agents(bev_tokens, bev_pos, seeds)  # [B, Qa, C]
         map_tokens = self.maps(bev_tokens, bev_pos)  # [B, Qm, C]
         scale = bev.new_tensor([RANGE_X, RANGE_Y])
         box = self.agent_box(agent_tokens)
-        centers = torch.tanh(box[..., :2]) * scale  # [B, Qa, 2] metres
+        # [B, Qa, 2] metres: anywhere in range, or near the cell a seeded query started from
+        centers = torch.tanh(box[..., :2]) * scale if ref is None else self.seeds.place(ref, box[..., :2])
         offsets = self.agent_motion(agent_tokens).reshape(b, -1, cfg.waypoints, 2)
         motion = {}
         if self.odometry is not None:
@@ -275,7 +301,7 @@ class SceneEncoder(nn.Module):
             "agent_future": centers.unsqueeze(2) + offsets.cumsum(2),
             "map_logits": self.map_cls(map_tokens),
             "map_points": torch.tanh(self.map_pts(map_tokens)).reshape(b, -1, cfg.map_points, 2) * scale,
-            "bev_agent_logits": self.bev_agent_head(bev),
+            "bev_agent_logits": heat,
             "bev_map_logits": self.bev_map_head(bev),
         }
 

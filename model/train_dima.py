@@ -30,6 +30,7 @@ from model.dima.config import DiMAConfig, DiMATasks
 from model.dima.criterion import DiMACriterion
 from model.dima.data import DiMADataset, make_collate
 from model.dima.step import dima_step
+from model.heatmap_queries import FRESH_KEYS, unseeded
 from model.mllm.cache import BeamCache, ensure_cache
 from model.mllm.checkpoint import load_mllm
 from model.planner import resize_bev_grid, upgrade_state_dict
@@ -66,6 +67,19 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
         default=None,
         help="the encoder study: retrain the planner on cameras of another size (with --control; the "
         "data must be rendered at it)",
+    )
+    p.add_argument(
+        "--heatmap-queries",
+        action="store_true",
+        help="the encoder study: seed the agent queries at the dense heatmap's peaks (TransFusion) "
+        "instead of learned ones; the rest of the init is kept",
+    )
+    p.add_argument(
+        "--lift-subdiv",
+        type=int,
+        default=None,
+        metavar="S",
+        help="the encoder study: each BEV cell lifts S x S pillars, folded into its token",
     )
     p.add_argument("--mask-ratio", type=float, default=DiMAConfig.mask_ratio)
     p.add_argument("--max-text", type=int, default=96, help="prompt + answer tokens kept per sequence")
@@ -108,12 +122,22 @@ def setup(args, ckpt: Path):
         planner_cfg = replace(planner_cfg, bev_size=tuple(args.bev_size))
         weights = resize_bev_grid(weights, planner_cfg.bev_size)
     planner_cfg = with_image_size(args, planner_cfg)
+    if args.heatmap_queries:
+        planner_cfg = replace(planner_cfg, heatmap_queries=True)
+        weights = unseeded(weights)
+    if args.lift_subdiv:
+        planner_cfg = replace(planner_cfg, lift_subdiv=args.lift_subdiv)
     model = build_dima(stage2_config(args, planner_cfg.name), mllm.cfg, planner_cfg, tokenizer)
     ours = {k: v for k, v in mllm.state_dict().items() if not k.startswith("planner.")}
     loaded = model.mllm.load_state_dict(ours, strict=False)  # the planner's weights come next
     if loaded.unexpected_keys or any(not k.startswith("planner.") for k in loaded.missing_keys):
         raise ValueError(f"{args.init_mllm} does not fit the MLLM: {loaded}")
-    model.planner.load_state_dict(weights)
+    loaded = model.planner.load_state_dict(weights, strict=False)
+    fresh = set(FRESH_KEYS) if args.heatmap_queries else set()
+    if planner_cfg.lift_subdiv > 1:  # the fold starts as the mean of its pillars
+        fresh |= {"encoder.lift.fold.weight", "encoder.lift.fold.bias"}
+    if loaded.unexpected_keys or set(loaded.missing_keys) != fresh:
+        raise ValueError(f"{args.init_from} does not fit the planner: {loaded}")
     return model, tokenizer, None
 
 

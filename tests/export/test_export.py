@@ -91,3 +91,11 @@ def test_cli_refuses_bad_input(tmp_path, capsys):
     assert main(["--checkpoint", str(tmp_path / "mlp.pt"), "--out", str(tmp_path / "x")]) == 2
     err = capsys.readouterr().err
     assert "no checkpoint" in err and "not a vision planner" in err
+
+
+def test_seeded_agent_queries_export_with_parity(tmp_path):
+    """``topk`` over the heatmap and the gathers it drives hold to parity in ONNX Runtime."""
+    torch.manual_seed(0)
+    planner = Planner(replace(SMALL, heatmap_queries=True)).eval()
+    path = export_onnx(planner, tmp_path / "seeded.onnx")
+    assert max(parity(planner, path).values()) < PARITY_TOL_M

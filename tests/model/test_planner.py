@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from model.config import BASE, CONFIGS, TINY, PlannerConfig
-from model.planner import Planner
+from model.planner import BevLifter, Planner
 from model.world.camera import CameraRig
 
 
@@ -73,3 +73,18 @@ def test_ego_status_variant_listens_to_the_status():
         fast = model(images, ego2img, command, torch.tensor([[12.0, 0.0, 0.0]] * 2))["trajectory"]
     assert not torch.allclose(slow, fast)
     assert sum(p.numel() for p in model.parameters()) > sum(p.numel() for p in Planner(TINY).parameters())
+
+
+def test_a_subdivided_lift_starts_as_the_mean_of_its_finer_pillars():
+    """s x s pillars a cell, folded by a patch embedding that starts as their mean: at init the
+    token is the 3 x 3 average of a 3x finer lift's, so a small object anywhere in the cell counts."""
+    torch.manual_seed(0)
+    coarse = BevLifter(replace(TINY, lift_subdiv=3))
+    fine = BevLifter(replace(TINY, bev_size=(60, 30)))
+    feats = torch.randn(6, TINY.dim, 12, 20)
+    ego2img = torch.from_numpy(CameraRig.build(96, 160).ego2img)[None].float()
+    with torch.no_grad():
+        got = coarse(feats, ego2img, (96, 160)) - coarse.pos
+        want = torch.nn.functional.avg_pool2d(fine(feats, ego2img, (96, 160)) - fine.pos, 3)
+    assert got.shape == (1, TINY.dim, 20, 10)
+    torch.testing.assert_close(got, want, atol=1e-5, rtol=1e-4)
