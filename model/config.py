@@ -41,6 +41,7 @@ class PlannerConfig:
     bev_layers: int = 1  # BEV self-attention layers
     agent_queries: int = 24
     heatmap_queries: bool = False  # agent queries seeded at the dense heatmap's peaks (heatmap_queries.py)
+    agent_reads_bev: bool = False  # each agent token adds the BEV at its predicted centre (bev_readout.py)
     map_queries: int = 16
     map_points: int = 20
     decoder_layers: int = 1

@@ -22,13 +22,13 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from model.bev_readout import BevReadout
 from model.config import PlannerConfig
 from model.heatmap_queries import HeatmapQueries
+from model.lift import NUM_CAMS, BevLifter
 from model.odometry import GroundOdometry
-from model.projection import to_views
 from model.world.labels import RANGE_X, RANGE_Y  # perception range (DESIGN §3): the world's own
 
-NUM_CAMS = 6
 AGENT_CLASSES, MAP_CLASSES = 6, 3
 MEAN = (0.485, 0.456, 0.406)
 STD = (0.229, 0.224, 0.225)
@@ -73,49 +73,6 @@ class Backbone(nn.Module):
             feats.append(x)
         top = F.interpolate(self.top(feats[-1]), size=feats[-2].shape[-2:], mode="nearest")
         return self.lateral(feats[-2]) + top
-
-
-class BevLifter(nn.Module):
-    """BEVFormer-style spatial cross-attention, simplified: each BEV cell lifts a pillar of points,
-    projects them through ``ego2img`` into every view and averages the features sampled where a
-    point lands inside a view (masked elsewhere). With ``lift_subdiv`` s > 1 a cell lifts s x s
-    pillars and a learned s x s patch embedding (a strided conv, starting as their mean) folds
-    them into its token, so an object smaller than a cell is sampled wherever it stands in it."""
-
-    def __init__(self, cfg: PlannerConfig):
-        super().__init__()
-        nx, ny = cfg.bev_size
-        s = cfg.lift_subdiv
-        self.nx, self.ny, self.nz, self.s = nx, ny, len(cfg.pillar_heights), s
-        xs = (torch.arange(nx * s) + 0.5) / (nx * s) * 2 * RANGE_X - RANGE_X
-        ys = (torch.arange(ny * s) + 0.5) / (ny * s) * 2 * RANGE_Y - RANGE_Y
-        zs = torch.tensor(cfg.pillar_heights)
-        gx, gy, gz = torch.meshgrid(xs, ys, zs, indexing="ij")
-        pts = torch.stack([gx, gy, gz, torch.ones_like(gx)], -1).reshape(-1, 4)  # [nx*s*ny*s*nz, 4]
-        self.register_buffer("points", pts, persistent=False)
-        self.pos = nn.Parameter(torch.randn(cfg.dim, nx, ny) * 0.02)
-        self.fold = None
-        if s > 1:
-            self.fold = nn.Conv2d(cfg.dim, cfg.dim, s, stride=s)
-            with torch.no_grad():
-                self.fold.weight.copy_(torch.eye(cfg.dim)[:, :, None, None].expand(-1, -1, s, s) / s**2)
-                self.fold.bias.zero_()
-
-    def forward(self, feats: Tensor, ego2img: Tensor, image_hw: tuple[int, int]) -> Tensor:
-        """feats [B*6, C, h, w], ego2img [B, 6, 4, 4] for images of size image_hw -> BEV [B, C, nx, ny]."""
-        b = ego2img.shape[0]
-        c = feats.shape[1]
-        fx, fy = self.nx * self.s, self.ny * self.s
-        grid, valid = to_views(ego2img, self.points, image_hw)  # [B, 6, N, 2], [B, 6, N]
-        grid = grid.reshape(b * NUM_CAMS, -1, 1, 2)
-        sampled = F.grid_sample(feats, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
-        sampled = sampled.reshape(b, NUM_CAMS, c, fx * fy, self.nz)  # [B, 6, C, pillars, heights]
-        w = valid.reshape(b, NUM_CAMS, 1, fx * fy, self.nz).float()
-        bev = (sampled * w).sum((1, 4)) / w.sum((1, 4)).clamp(min=1.0)  # [B, C, pillars]
-        bev = bev.reshape(b, c, fx, fy)
-        if self.fold is not None:
-            bev = self.fold(bev)  # [B, C, nx, ny]
-        return bev + self.pos
 
 
 class DecoderLayer(nn.Module):
@@ -167,7 +124,7 @@ class QueryDecoder(nn.Module):
 
 ENCODER_PARTS = (
     "backbone", "lift", "temporal", "odometry", "bev_encoder", "bev_agent_head", "bev_map_head", "agents",
-    "maps", "seeds", "agent_cls", "agent_box", "agent_vel", "agent_motion", "map_cls", "map_pts",
+    "maps", "seeds", "readout", "agent_cls", "agent_box", "agent_vel", "agent_motion", "map_cls", "map_pts",
 )  # fmt: skip
 HEAD_PARTS = ("motion_embed", "box_pos", "ego_query", "ego_status", "plan_layers", "plan_head")
 
@@ -218,6 +175,7 @@ class SceneEncoder(nn.Module):
         seeded = cfg.heatmap_queries
         self.agents = QueryDecoder(cfg.agent_queries, d, cfg.heads, cfg.decoder_layers, learned=not seeded)
         self.seeds = HeatmapQueries(cfg.agent_queries, d, AGENT_CLASSES, cfg.bev_size) if seeded else None
+        self.readout = BevReadout(d) if cfg.agent_reads_bev else None
         self.maps = QueryDecoder(cfg.map_queries, d, cfg.heads, cfg.decoder_layers)
         # agent heads: class logits, box (x, y, z, log l, log w, log h, sin, cos), velocity, future offsets
         self.agent_cls = nn.Linear(d, AGENT_CLASSES)
@@ -283,6 +241,8 @@ class SceneEncoder(nn.Module):
         box = self.agent_box(agent_tokens)
         # [B, Qa, 2] metres: anywhere in range, or near the cell a seeded query started from
         centers = torch.tanh(box[..., :2]) * scale if ref is None else self.seeds.place(ref, box[..., :2])
+        if self.readout is not None:  # where the box head put it, the agent reads its own cell
+            agent_tokens = self.readout(agent_tokens, centers, bev)
         offsets = self.agent_motion(agent_tokens).reshape(b, -1, cfg.waypoints, 2)
         motion = {}
         if self.odometry is not None:

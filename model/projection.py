@@ -1,5 +1,5 @@
 """Points of the ego frame, projected into the six views for ``grid_sample``: what lifts both the
-BEV (``planner.BevLifter``, pillars of points) and the odometry's ground map (points on z = 0)."""
+BEV (``lift.BevLifter``, pillars of points) and the odometry's ground map (points on z = 0)."""
 
 from __future__ import annotations
 

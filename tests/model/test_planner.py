@@ -7,7 +7,8 @@ import pytest
 import torch
 
 from model.config import BASE, CONFIGS, TINY, PlannerConfig
-from model.planner import BevLifter, Planner
+from model.lift import BevLifter
+from model.planner import Planner
 from model.world.camera import CameraRig
 
 

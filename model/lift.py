@@ -1,0 +1,57 @@
+"""Images to BEV: each BEV cell lifts pillars of points through ``ego2img`` into the six views and
+averages the backbone features sampled there (BEVFormer's spatial cross-attention, simplified)."""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from model.config import PlannerConfig
+from model.projection import to_views
+from model.world.labels import RANGE_X, RANGE_Y
+
+NUM_CAMS = 6
+
+
+class BevLifter(nn.Module):
+    """BEVFormer-style spatial cross-attention, simplified: each BEV cell lifts a pillar of points,
+    projects them through ``ego2img`` into every view and averages the features sampled where a
+    point lands inside a view (masked elsewhere). With ``lift_subdiv`` s > 1 a cell lifts s x s
+    pillars and a learned s x s patch embedding (a strided conv, starting as their mean) folds
+    them into its token, so an object smaller than a cell is sampled wherever it stands in it."""
+
+    def __init__(self, cfg: PlannerConfig):
+        super().__init__()
+        nx, ny = cfg.bev_size
+        s = cfg.lift_subdiv
+        self.nx, self.ny, self.nz, self.s = nx, ny, len(cfg.pillar_heights), s
+        xs = (torch.arange(nx * s) + 0.5) / (nx * s) * 2 * RANGE_X - RANGE_X
+        ys = (torch.arange(ny * s) + 0.5) / (ny * s) * 2 * RANGE_Y - RANGE_Y
+        zs = torch.tensor(cfg.pillar_heights)
+        gx, gy, gz = torch.meshgrid(xs, ys, zs, indexing="ij")
+        pts = torch.stack([gx, gy, gz, torch.ones_like(gx)], -1).reshape(-1, 4)  # [nx*s*ny*s*nz, 4]
+        self.register_buffer("points", pts, persistent=False)
+        self.pos = nn.Parameter(torch.randn(cfg.dim, nx, ny) * 0.02)
+        self.fold = None
+        if s > 1:
+            self.fold = nn.Conv2d(cfg.dim, cfg.dim, s, stride=s)
+            with torch.no_grad():
+                self.fold.weight.copy_(torch.eye(cfg.dim)[:, :, None, None].expand(-1, -1, s, s) / s**2)
+                self.fold.bias.zero_()
+
+    def forward(self, feats: Tensor, ego2img: Tensor, image_hw: tuple[int, int]) -> Tensor:
+        """feats [B*6, C, h, w], ego2img [B, 6, 4, 4] for images of size image_hw -> BEV [B, C, nx, ny]."""
+        b = ego2img.shape[0]
+        c = feats.shape[1]
+        fx, fy = self.nx * self.s, self.ny * self.s
+        grid, valid = to_views(ego2img, self.points, image_hw)  # [B, 6, N, 2], [B, 6, N]
+        grid = grid.reshape(b * NUM_CAMS, -1, 1, 2)
+        sampled = F.grid_sample(feats, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
+        sampled = sampled.reshape(b, NUM_CAMS, c, fx * fy, self.nz)  # [B, 6, C, pillars, heights]
+        w = valid.reshape(b, NUM_CAMS, 1, fx * fy, self.nz).float()
+        bev = (sampled * w).sum((1, 4)) / w.sum((1, 4)).clamp(min=1.0)  # [B, C, pillars]
+        bev = bev.reshape(b, c, fx, fy)
+        if self.fold is not None:
+            bev = self.fold(bev)  # [B, C, nx, ny]
+        return bev + self.pos
