@@ -38,6 +38,7 @@ class PlannerConfig:
     bev_size: tuple[int, int] = (20, 10)  # BEV grid (x cells, y cells) over 60 m x 30 m
     pillar_heights: tuple[float, ...] = (0.4, 1.2, 2.2)  # m, points lifted per BEV cell
     lift_subdiv: int = 1  # pillars per cell side: s x s, folded by a learned patch embedding
+    lift_mix_heights: bool = False  # a learned mix of the pillar's heights instead of their mean
     bev_layers: int = 1  # BEV self-attention layers
     agent_queries: int = 24
     heatmap_queries: bool = False  # agent queries seeded at the dense heatmap's peaks (heatmap_queries.py)

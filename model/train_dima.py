@@ -82,6 +82,11 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
         help="the encoder study: each BEV cell lifts S x S pillars, folded into its token",
     )
     p.add_argument(
+        "--lift-mix-heights",
+        action="store_true",
+        help="the encoder study: a learned mix of each pillar's heights (starts as their mean)",
+    )
+    p.add_argument(
         "--agent-reads-bev",
         action="store_true",
         help="the encoder study: each agent token adds the BEV at its predicted centre (starts as a no-op)",
@@ -134,6 +139,8 @@ def setup(args, ckpt: Path):
         planner_cfg = replace(planner_cfg, lift_subdiv=args.lift_subdiv)
     if args.agent_reads_bev:
         planner_cfg = replace(planner_cfg, agent_reads_bev=True)
+    if args.lift_mix_heights:
+        planner_cfg = replace(planner_cfg, lift_mix_heights=True)
     model = build_dima(stage2_config(args, planner_cfg.name), mllm.cfg, planner_cfg, tokenizer)
     ours = {k: v for k, v in mllm.state_dict().items() if not k.startswith("planner.")}
     loaded = model.mllm.load_state_dict(ours, strict=False)  # the planner's weights come next
@@ -143,6 +150,8 @@ def setup(args, ckpt: Path):
     fresh = set(FRESH_KEYS) if args.heatmap_queries else set()
     if planner_cfg.lift_subdiv > 1:  # the fold starts as the mean of its pillars
         fresh |= {"encoder.lift.fold.weight", "encoder.lift.fold.bias"}
+    if planner_cfg.lift_mix_heights:  # the mean of the heights at first
+        fresh |= {"encoder.lift.mix.weight", "encoder.lift.mix.bias"}
     if planner_cfg.agent_reads_bev:  # zero at first: the init plans as it did
         fresh |= {"encoder.readout.proj.weight", "encoder.readout.proj.bias"}
     if loaded.unexpected_keys or set(loaded.missing_keys) != fresh:

@@ -9,6 +9,7 @@ import torch
 from model.config import BASE, CONFIGS, TINY, PlannerConfig
 from model.lift import BevLifter
 from model.planner import Planner
+from model.projection import to_views
 from model.world.camera import CameraRig
 
 
@@ -89,3 +90,22 @@ def test_a_subdivided_lift_starts_as_the_mean_of_its_finer_pillars():
         want = torch.nn.functional.avg_pool2d(fine(feats, ego2img, (96, 160)) - fine.pos, 3)
     assert got.shape == (1, TINY.dim, 20, 10)
     torch.testing.assert_close(got, want, atol=1e-5, rtol=1e-4)
+
+
+def test_a_mix_of_heights_starts_as_their_mean_and_can_weigh_them():
+    """Where a cell's heights are seen by the same views, the mix at init is the plain lift; a
+    weight moved onto one height changes the token."""
+    torch.manual_seed(0)
+    plain, mixed = BevLifter(TINY), BevLifter(replace(TINY, lift_mix_heights=True))
+    mixed.pos.data.copy_(plain.pos.data)
+    feats = torch.randn(6, TINY.dim, 12, 20)
+    ego2img = torch.from_numpy(CameraRig.build(96, 160).ego2img)[None].float()
+    _, valid = to_views(ego2img, plain.points, (96, 160))  # [1, 6, cells * heights]
+    valid = valid.reshape(6, 20, 10, 3)
+    alike = (valid == valid[..., :1]).all(-1).all(0)  # [20, 10]
+    assert alike.float().mean() > 0.5
+    with torch.no_grad():
+        a, b = plain(feats, ego2img, (96, 160)), mixed(feats, ego2img, (96, 160))
+        torch.testing.assert_close(a[0][:, alike], b[0][:, alike], atol=1e-5, rtol=1e-4)
+        mixed.mix.weight[:, 2::3] = 0.0  # forget the highest point
+        assert not torch.allclose(mixed(feats, ego2img, (96, 160))[0][:, alike], a[0][:, alike])
