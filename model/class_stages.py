@@ -66,7 +66,7 @@ def collect(model, reader, frames: int, batch_size: int = 8):
     with torch.no_grad():
         for start in tqdm(range(0, len(pick), batch_size), desc="class stages", unit="batch"):
             idx = [int(i) for i in pick[start : start + batch_size]]
-            b = reader._stack(idx, keys)
+            b = reader.batch(idx, keys)
             images = torch.as_tensor(b["images"]).permute(0, 1, 4, 2, 3).contiguous()  # [B, 6, 3, H, W]
             ego2img = torch.as_tensor(b["ego2img"]).float()
             n, hw = images.shape[0], tuple(images.shape[-2:])

@@ -21,7 +21,6 @@ from model.world.labels import RANGE_X, RANGE_Y
 
 REACH_CELLS = 2.0  # a query's centre stays within this many cells of the cell it was seeded on
 LEARNED_KEYS = ("encoder.agents.content", "encoder.agents.pos")  # what seeded queries replace
-FRESH_KEYS = ("encoder.seeds.class_embed.weight",)  # what they add
 
 
 def unseeded(state: dict) -> dict:

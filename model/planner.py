@@ -126,6 +126,9 @@ ENCODER_PARTS = (
     "backbone", "lift", "temporal", "odometry", "bev_encoder", "bev_agent_head", "bev_map_head", "agents",
     "maps", "seeds", "readout", "agent_cls", "agent_box", "agent_vel", "agent_motion", "map_cls", "map_pts",
 )  # fmt: skip
+# what an encoder study adds to a trained planner (model.train_dima); each starts as a no-op or as
+# the mean it replaces, so these are the only weights a study may start without
+STUDY_PARTS = ("encoder.seeds.", "encoder.lift.fold.", "encoder.lift.mix.", "encoder.readout.")
 HEAD_PARTS = ("motion_embed", "box_pos", "ego_query", "ego_status", "plan_layers", "plan_head")
 
 

@@ -30,10 +30,10 @@ from model.dima.config import DiMAConfig, DiMATasks
 from model.dima.criterion import DiMACriterion
 from model.dima.data import DiMADataset, make_collate
 from model.dima.step import dima_step
-from model.heatmap_queries import FRESH_KEYS, unseeded
+from model.heatmap_queries import unseeded
 from model.mllm.cache import BeamCache, ensure_cache
 from model.mllm.checkpoint import load_mllm
-from model.planner import resize_bev_grid, upgrade_state_dict
+from model.planner import STUDY_PARTS, resize_bev_grid, upgrade_state_dict
 from model.train import StepLog, build_optimizer, epoch_sampler, start_run
 from model.train_mllm import to_device
 from model.world.reader import WorldReader
@@ -132,29 +132,17 @@ def setup(args, ckpt: Path):
         planner_cfg = replace(planner_cfg, bev_size=tuple(args.bev_size))
         weights = resize_bev_grid(weights, planner_cfg.bev_size)
     planner_cfg = with_image_size(args, planner_cfg)
-    if args.heatmap_queries:
-        planner_cfg = replace(planner_cfg, heatmap_queries=True)
+    study = {k: True for k in ("heatmap_queries", "lift_mix_heights", "agent_reads_bev") if getattr(args, k)}
+    planner_cfg = replace(planner_cfg, **study, lift_subdiv=args.lift_subdiv or planner_cfg.lift_subdiv)
+    if planner_cfg.heatmap_queries:
         weights = unseeded(weights)
-    if args.lift_subdiv:
-        planner_cfg = replace(planner_cfg, lift_subdiv=args.lift_subdiv)
-    if args.agent_reads_bev:
-        planner_cfg = replace(planner_cfg, agent_reads_bev=True)
-    if args.lift_mix_heights:
-        planner_cfg = replace(planner_cfg, lift_mix_heights=True)
     model = build_dima(stage2_config(args, planner_cfg.name), mllm.cfg, planner_cfg, tokenizer)
     ours = {k: v for k, v in mllm.state_dict().items() if not k.startswith("planner.")}
     loaded = model.mllm.load_state_dict(ours, strict=False)  # the planner's weights come next
     if loaded.unexpected_keys or any(not k.startswith("planner.") for k in loaded.missing_keys):
         raise ValueError(f"{args.init_mllm} does not fit the MLLM: {loaded}")
-    loaded = model.planner.load_state_dict(weights, strict=False)
-    fresh = set(FRESH_KEYS) if args.heatmap_queries else set()
-    if planner_cfg.lift_subdiv > 1:  # the fold starts as the mean of its pillars
-        fresh |= {"encoder.lift.fold.weight", "encoder.lift.fold.bias"}
-    if planner_cfg.lift_mix_heights:  # the mean of the heights at first
-        fresh |= {"encoder.lift.mix.weight", "encoder.lift.mix.bias"}
-    if planner_cfg.agent_reads_bev:  # zero at first: the init plans as it did
-        fresh |= {"encoder.readout.proj.weight", "encoder.readout.proj.bias"}
-    if loaded.unexpected_keys or set(loaded.missing_keys) != fresh:
+    loaded = model.planner.load_state_dict(weights, strict=False)  # a study's own parts start fresh
+    if loaded.unexpected_keys or not all(k.startswith(STUDY_PARTS) for k in loaded.missing_keys):
         raise ValueError(f"{args.init_from} does not fit the planner: {loaded}")
     return model, tokenizer, None
 

@@ -98,12 +98,13 @@ class WorldReader:
             for i in idx:
                 buf.append(int(i))
                 if len(buf) == batch_size:
-                    yield self._stack(buf, keys)
+                    yield self.batch(buf, keys)
                     buf = []
         if buf:
-            yield self._stack(buf, keys)
+            yield self.batch(buf, keys)
 
-    def _stack(self, idx: list[int], keys: tuple[str, ...]) -> dict[str, np.ndarray]:
+    def batch(self, idx: list[int], keys: tuple[str, ...]) -> dict[str, np.ndarray]:
+        """The samples ``idx``, their arrays ``keys`` stacked, and their ``index``."""
         out: dict[str, list] = {k: [] for k in keys}
         for i in idx:
             shard, j = self._locate(i)

@@ -6,7 +6,7 @@ from dataclasses import replace
 import torch
 
 from model.config import TINY
-from model.heatmap_queries import FRESH_KEYS, HeatmapQueries, unseeded
+from model.heatmap_queries import HeatmapQueries, unseeded
 from model.planner import Planner, upgrade_state_dict
 from model.world.camera import CameraRig
 
@@ -55,7 +55,7 @@ def test_the_shipped_tiny_starts_a_seeded_planner():
     state = torch.load("artifacts/tiny/checkpoint.pt", map_location="cpu", weights_only=False)["model"]
     planner = Planner(replace(TINY, heatmap_queries=True))
     loaded = planner.load_state_dict(unseeded(upgrade_state_dict(state)), strict=False)
-    assert not loaded.unexpected_keys and set(loaded.missing_keys) == set(FRESH_KEYS)
+    assert not loaded.unexpected_keys and set(loaded.missing_keys) == {"encoder.seeds.class_embed.weight"}
     images = torch.randint(0, 256, (2, 6, 3, 96, 160), dtype=torch.uint8)
     ego2img = torch.from_numpy(CameraRig.build(96, 160).ego2img).expand(2, -1, -1, -1).float()
     with torch.no_grad():
