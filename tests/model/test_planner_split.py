@@ -14,7 +14,7 @@ from model.checkpoint import load_model
 ARTIFACTS = Path(__file__).resolve().parents[2] / "artifacts"
 
 
-@pytest.mark.parametrize("name", ["tiny", "base", "tiny_plus"])
+@pytest.mark.parametrize("name", ["tiny", "base", "tiny_plus", "tiny_control_4k"])
 def test_shipped_checkpoints_plan_as_their_shipped_graphs(name):
     model, _ = load_model(ARTIFACTS / name / "checkpoint.pt")
     inputs = example_inputs(model, batch=3, seed=1)
