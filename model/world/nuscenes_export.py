@@ -37,6 +37,7 @@ from model.world.camera import CAMERAS, CameraRig
 from model.world.classes import BARRIER, BUS, CAR, CYCLIST, DIVIDER, PED_CROSSING, PEDESTRIAN, TRUCK
 from model.world.dataset import make_scene
 from model.world.labels import SceneLabeller
+from model.world.quaternions import quaternion_matrix, quaternion_yaw
 from model.world.reader import WorldReader
 from model.world.render import render
 from model.world.roads import Road, RoadMap, map_elements
@@ -83,21 +84,6 @@ MAP_LAYERS = ("node", "line", "polygon", "drivable_area", "road_segment", "road_
 def token(*parts: object) -> str:
     """A stable 32-hex nuScenes token for a record named by ``parts``."""
     return hashlib.md5("/".join(map(str, parts)).encode()).hexdigest()
-
-
-def quaternion_yaw(yaw: float) -> list[float]:
-    """[w, x, y, z] of a rotation by ``yaw`` about z."""
-    return [float(np.cos(yaw / 2)), 0.0, 0.0, float(np.sin(yaw / 2))]
-
-
-def quaternion_matrix(rot: np.ndarray) -> list[float]:
-    """[w, x, y, z] of a proper rotation matrix [3, 3] (Shepperd's method, w >= 0)."""
-    w = np.sqrt(max(0.0, 1 + np.trace(rot))) / 2
-    x = np.copysign(np.sqrt(max(0.0, 1 + rot[0, 0] - rot[1, 1] - rot[2, 2])) / 2, rot[2, 1] - rot[1, 2])
-    y = np.copysign(np.sqrt(max(0.0, 1 - rot[0, 0] + rot[1, 1] - rot[2, 2])) / 2, rot[0, 2] - rot[2, 0])
-    z = np.copysign(np.sqrt(max(0.0, 1 - rot[0, 0] - rot[1, 1] + rot[2, 2])) / 2, rot[1, 0] - rot[0, 1])
-    q = np.array([w, x, y, z])
-    return [float(v) for v in q / np.linalg.norm(q)]
 
 
 @dataclass(frozen=True)

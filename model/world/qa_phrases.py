@@ -3,6 +3,8 @@ key state the same facts, so the answer's content never depends on the draw."""
 
 from __future__ import annotations
 
+import numpy as np
+
 # Phrase tables: name -> paraphrases; one is drawn per use, all state the same facts.
 P: dict[str, tuple[str, ...]] = {
     # perception
@@ -185,3 +187,10 @@ P: dict[str, tuple[str, ...]] = {
     "reverse.yes": ("Yes, the ego vehicle is reversing.", "Yes, it is moving backwards."),
     "reverse.no": ("No, the ego vehicle is {sp}.", "No, it is not reversing; it is {sp}."),
 }
+
+
+def say(rng: np.random.Generator, key: str, **kw) -> str:
+    """One paraphrase of ``key``, drawn by ``rng``, filled with ``kw`` and capitalised."""
+    options = P[key]
+    text = options[int(rng.integers(len(options)))].format(**kw)
+    return text[:1].upper() + text[1:]

@@ -13,6 +13,7 @@ from model.world import qa_templates as tpl
 from model.world.camera import CAMERAS, CameraRig, project
 from model.world.classes import AGENT_CLASSES, BARRIER, CAR, PEDESTRIAN, TRUCK
 from model.world.qa import CATEGORIES, agent_tags, build_scene, ego_behavior, make_qa, region_of
+from model.world.qa_phrases import P
 
 T = np.arange(1, 7) * 0.5  # future timestamps
 SIZES = {CAR: (4.5, 1.9, 1.6), TRUCK: (7.5, 2.5, 3.2), PEDESTRIAN: (0.6, 0.6, 1.7), BARRIER: (2.0, 0.5, 1.0)}
@@ -355,10 +356,8 @@ def test_deterministic_for_a_seed_and_varied_across_seeds():
 
 def test_template_inventory():
     assert all(len(gens) >= 4 for gens in tpl.GENERATORS.values())
-    assert all(len(options) >= 2 for key, options in tpl.P.items() if key.endswith(".q")), (
-        "question paraphrases"
-    )
-    assert sum(len(options) >= 2 for options in tpl.P.values()) == len(tpl.P)
+    assert all(len(options) >= 2 for key, options in P.items() if key.endswith(".q")), "question paraphrases"
+    assert sum(len(options) >= 2 for options in P.values()) == len(P)
 
 
 def test_random_samples_do_not_break_the_rules():

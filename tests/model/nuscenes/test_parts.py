@@ -8,7 +8,7 @@ import pytest
 from model.nuscenes.__main__ import main as nuscenes_cli
 from model.world.camera import CameraRig
 from model.world.classes import BARRIER, BUS, CAR, CYCLIST, LEFT, PEDESTRIAN, RIGHT, STRAIGHT, TRUCK
-from model.world.nuscenes_export import quaternion_matrix, quaternion_yaw
+from model.world.quaternions import quaternion_matrix, quaternion_yaw
 from model.world.reader import WorldReader
 
 from .conftest import DEVKIT, SKIP
