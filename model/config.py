@@ -43,6 +43,7 @@ class PlannerConfig:
     agent_queries: int = 24
     heatmap_queries: bool = False  # agent queries seeded at the dense heatmap's peaks (heatmap_queries.py)
     agent_reads_bev: bool = False  # each agent token adds the BEV at its predicted centre (bev_readout.py)
+    agent_refine: int = 0  # agent decoder layers biased towards their last estimate (agent_refine.py)
     map_queries: int = 16
     map_points: int = 20
     decoder_layers: int = 1

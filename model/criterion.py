@@ -24,6 +24,14 @@ LANE_DIST = 2.0  # m, a waypoint this close to a divider takes its direction
 PED_CROSSING, BOUNDARY, DIVIDER = 1, 2, 0
 
 
+AUX = "aux"  # an auxiliary stage's losses are keyed aux<i>.<loss> and weighed as <loss> (DETR)
+
+
+def weight_key(loss: str) -> str:
+    """The ``LossWeights`` field that weighs ``loss``: an auxiliary stage's loss weighs as its own."""
+    return loss.split(".", 1)[1] if loss.startswith(AUX) and "." in loss else loss
+
+
 def sigmoid_focal(logits: Tensor, target: Tensor, alpha: float = 0.25, gamma: float = 2.0) -> Tensor:
     """Mean focal loss (RetinaNet) over all elements; logits and target of the same shape."""
     p = logits.sigmoid()
@@ -191,10 +199,20 @@ class Criterion(nn.Module):
             **self.map_losses(out, batch),
             **self.bev_losses(out, batch),
             **(self.odometry_losses(out, batch) if "ego_motion" in out else {}),
+            **self.aux_agent_losses(out, batch),
+        }
+
+    def aux_agent_losses(self, out: dict[str, Tensor], batch: dict[str, Tensor]) -> dict[str, Tensor]:
+        """DETR's auxiliary decoding losses: the agent losses of every refinement stage before the
+        last (``aux_agents``), each matched on its own, keyed ``aux{i}.<loss>``."""
+        return {
+            f"{AUX}{i}.{k}": v
+            for i, stage in enumerate(out.get("aux_agents", []))
+            for k, v in self.agent_losses(stage, batch).items()
         }
 
     def total(self, losses: dict[str, Tensor]) -> Tensor:
-        return sum(getattr(self.weights, k) * v for k, v in losses.items())
+        return sum(getattr(self.weights, weight_key(k)) * v for k, v in losses.items())
 
 
 def rasterize(xy: Tensor, cls: Tensor, mask: Tensor, shape: torch.Size) -> Tensor:

@@ -22,8 +22,10 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from model.agent_refine import AgentRefiner
 from model.bev_readout import BevReadout
 from model.config import PlannerConfig
+from model.decoder import DecoderLayer, QueryDecoder, mlp
 from model.heatmap_queries import HeatmapQueries
 from model.lift import NUM_CAMS, BevLifter
 from model.odometry import GroundOdometry
@@ -75,60 +77,15 @@ class Backbone(nn.Module):
         return self.lateral(feats[-2]) + top
 
 
-class DecoderLayer(nn.Module):
-    """Self-attention among queries, cross-attention to memory, feed-forward (post-norm, as DETR)."""
-
-    def __init__(self, dim: int, heads: int):
-        super().__init__()
-        self.self_attn = nn.MultiheadAttention(dim, heads, batch_first=True)
-        self.cross_attn = nn.MultiheadAttention(dim, heads, batch_first=True)
-        self.ffn = nn.Sequential(nn.Linear(dim, 2 * dim), nn.ReLU(), nn.Linear(2 * dim, dim))
-        self.norms = nn.ModuleList(nn.LayerNorm(dim) for _ in range(3))
-
-    def forward(self, q: Tensor, q_pos: Tensor, memory: Tensor, mem_pos: Tensor) -> Tensor:
-        """q [B, Q, C], memory [B, M, C] (with positional embeddings of the same shapes)."""
-        x = q + q_pos
-        q = self.norms[0](q + self.self_attn(x, x, q, need_weights=False)[0])
-        q = self.norms[1](q + self.cross_attn(q + q_pos, memory + mem_pos, memory, need_weights=False)[0])
-        return self.norms[2](q + self.ffn(q))
-
-
-def mlp(dim: int, out: int, hidden: int | None = None) -> nn.Sequential:
-    hidden = hidden or dim
-    return nn.Sequential(nn.Linear(dim, hidden), nn.ReLU(), nn.Linear(hidden, out))
-
-
-class QueryDecoder(nn.Module):
-    """Queries decoded against the BEV tokens (agents or map elements): learned ones, or (with
-    ``learned=False``) the ones the caller seeds (``model.heatmap_queries``)."""
-
-    def __init__(self, num: int, dim: int, heads: int, layers: int, learned: bool = True):
-        super().__init__()
-        if learned:
-            self.content = nn.Parameter(torch.randn(num, dim) * 0.02)
-            self.pos = nn.Parameter(torch.randn(num, dim) * 0.02)
-        self.layers = nn.ModuleList(DecoderLayer(dim, heads) for _ in range(layers))
-
-    def forward(self, bev: Tensor, bev_pos: Tensor, seeds: tuple[Tensor, Tensor] | None = None) -> Tensor:
-        """bev [B, M, C] (and seeds: content and positions [B, Q, C]) -> query tokens [B, Q, C]."""
-        b = bev.shape[0]
-        if seeds is None:
-            q = self.content.unsqueeze(0).expand(b, -1, -1)
-            pos = self.pos.unsqueeze(0).expand(b, -1, -1)
-        else:
-            q, pos = seeds
-        for layer in self.layers:
-            q = layer(q, pos, bev, bev_pos)
-        return q
-
-
 ENCODER_PARTS = (
     "backbone", "lift", "temporal", "odometry", "bev_encoder", "bev_agent_head", "bev_map_head", "agents",
     "maps", "seeds", "readout", "agent_cls", "agent_box", "agent_vel", "agent_motion", "map_cls", "map_pts",
 )  # fmt: skip
 # what an encoder study adds to a trained planner (model.train_dima); each starts as a no-op or as
 # the mean it replaces, so these are the only weights a study may start without
-STUDY_PARTS = ("encoder.seeds.", "encoder.lift.fold.", "encoder.lift.mix.", "encoder.readout.")
+STUDY_PARTS = (
+    "encoder.seeds.", "encoder.lift.fold.", "encoder.lift.mix.", "encoder.readout.", "encoder.refine.",
+)  # fmt: skip
 HEAD_PARTS = ("motion_embed", "box_pos", "ego_query", "ego_status", "plan_layers", "plan_head")
 
 
@@ -179,6 +136,10 @@ class SceneEncoder(nn.Module):
         self.agents = QueryDecoder(cfg.agent_queries, d, cfg.heads, cfg.decoder_layers, learned=not seeded)
         self.seeds = HeatmapQueries(cfg.agent_queries, d, AGENT_CLASSES, cfg.bev_size) if seeded else None
         self.readout = BevReadout(d) if cfg.agent_reads_bev else None
+        self.refine = None
+        if cfg.agent_refine:
+            last = self.agents.layers[-1]
+            self.refine = AgentRefiner(cfg.agent_refine, d, cfg.heads, cfg.bev_size, last)
         self.maps = QueryDecoder(cfg.map_queries, d, cfg.heads, cfg.decoder_layers)
         # agent heads: class logits, box (x, y, z, log l, log w, log h, sin, cos), velocity, future offsets
         self.agent_cls = nn.Linear(d, AGENT_CLASSES)
@@ -189,6 +150,30 @@ class SceneEncoder(nn.Module):
         self.map_pts = mlp(d, cfg.map_points * 2, 2 * d)
         for head in (self.agent_cls, self.map_cls, self.bev_agent_head):
             nn.init.constant_(head.bias, PRIOR_BIAS)  # focal-loss heads start at p = 0.01 (RetinaNet)
+
+    def centres(self, tokens: Tensor, ref: Tensor | None) -> Tensor:
+        """Agent tokens [B, Qa, C] -> centres [B, Qa, 2] in metres: anywhere in range, or near the
+        cell a seeded query started from (``ref``)."""
+        xy = self.agent_box(tokens)[..., :2]
+        if ref is None:
+            return torch.tanh(xy) * xy.new_tensor([RANGE_X, RANGE_Y])
+        return self.seeds.place(ref, xy)
+
+    def agent_heads(self, tokens: Tensor, ref: Tensor | None, bev: Tensor | None = None) -> dict[str, Tensor]:
+        """The agent heads on tokens [B, Qa, C]: logits, boxes, velocities, futures, and the tokens
+        the planner reads (after the readout of ``bev``, when the config has it)."""
+        box = self.agent_box(tokens)
+        centres = self.centres(tokens, ref)  # [B, Qa, 2]
+        if self.readout is not None and bev is not None:  # the agent reads its own cell
+            tokens = self.readout(tokens, centres, bev)
+        offsets = self.agent_motion(tokens).reshape(*tokens.shape[:2], self.cfg.waypoints, 2)
+        return {
+            "tokens": tokens,
+            "agent_logits": self.agent_cls(tokens),
+            "agent_boxes": torch.cat([centres, box[..., 2:]], -1),
+            "agent_vel": self.agent_vel(tokens),
+            "agent_future": centres.unsqueeze(2) + offsets.cumsum(2),
+        }
 
     @property
     def state_shape(self) -> tuple[int, int, int]:
@@ -240,13 +225,15 @@ class SceneEncoder(nn.Module):
             *seeds, ref = self.seeds(heat, bev_tokens, bev_pos)
         agent_tokens = self.agents(bev_tokens, bev_pos, seeds)  # [B, Qa, C]
         map_tokens = self.maps(bev_tokens, bev_pos)  # [B, Qm, C]
+        aux = []
+        if self.refine is not None:
+            q_pos = seeds[1] if seeds is not None else self.agents.pos.expand(b, -1, -1)
+            stages = self.refine(agent_tokens, q_pos, bev_tokens, bev_pos, lambda t: self.centres(t, ref))
+            aux = [self.agent_heads(t, ref) for t in [agent_tokens, *stages[:-1]]] if self.training else []
+            agent_tokens = stages[-1]
+        agents = self.agent_heads(agent_tokens, ref, bev)
+        agent_tokens = agents.pop("tokens")
         scale = bev.new_tensor([RANGE_X, RANGE_Y])
-        box = self.agent_box(agent_tokens)
-        # [B, Qa, 2] metres: anywhere in range, or near the cell a seeded query started from
-        centers = torch.tanh(box[..., :2]) * scale if ref is None else self.seeds.place(ref, box[..., :2])
-        if self.readout is not None:  # where the box head put it, the agent reads its own cell
-            agent_tokens = self.readout(agent_tokens, centers, bev)
-        offsets = self.agent_motion(agent_tokens).reshape(b, -1, cfg.waypoints, 2)
         motion = {}
         if self.odometry is not None:
             motion = self.odometry(bev_state[:, d:], prev_bev[:, d:], has_prev)
@@ -258,10 +245,8 @@ class SceneEncoder(nn.Module):
             "map_tokens": map_tokens,
             "has_prev": has_prev,
             "motion": motion,
-            "agent_logits": self.agent_cls(agent_tokens),
-            "agent_boxes": torch.cat([centers, box[..., 2:]], -1),
-            "agent_vel": self.agent_vel(agent_tokens),
-            "agent_future": centers.unsqueeze(2) + offsets.cumsum(2),
+            **agents,
+            **({"aux_agents": aux} if aux else {}),  # training with refinement: every layer's heads
             "map_logits": self.map_cls(map_tokens),
             "map_points": torch.tanh(self.map_pts(map_tokens)).reshape(b, -1, cfg.map_points, 2) * scale,
             "bev_agent_logits": heat,

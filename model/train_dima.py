@@ -91,6 +91,22 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
         action="store_true",
         help="the encoder study: each agent token adds the BEV at its predicted centre (starts as a no-op)",
     )
+    p.add_argument(
+        "--agent-refine",
+        type=int,
+        default=None,
+        metavar="N",
+        help="the encoder study: N agent decoder layers that look near their last estimate, each "
+        "supervised (start as copies of the trained layer behind a zero gate)",
+    )
+    p.add_argument(
+        "--agent-cls-weight",
+        type=float,
+        default=None,
+        metavar="W",
+        help="the encoder study: the agent classification loss's weight (stage 1: 1.0; VAD's 2.0 over "
+        "the matched positives is about 3 on this criterion's per-query normalization)",
+    )
     p.add_argument("--mask-ratio", type=float, default=DiMAConfig.mask_ratio)
     p.add_argument("--max-text", type=int, default=96, help="prompt + answer tokens kept per sequence")
     p.add_argument("--steps", type=int, default=4000)
@@ -134,6 +150,12 @@ def setup(args, ckpt: Path):
     planner_cfg = with_image_size(args, planner_cfg)
     study = {k: True for k in ("heatmap_queries", "lift_mix_heights", "agent_reads_bev") if getattr(args, k)}
     planner_cfg = replace(planner_cfg, **study, lift_subdiv=args.lift_subdiv or planner_cfg.lift_subdiv)
+    if args.agent_refine:
+        planner_cfg = replace(planner_cfg, agent_refine=args.agent_refine)
+    if args.agent_cls_weight is not None:
+        planner_cfg = replace(
+            planner_cfg, weights=replace(planner_cfg.weights, agent_cls=args.agent_cls_weight)
+        )
     if planner_cfg.heatmap_queries:
         weights = unseeded(weights)
     model = build_dima(stage2_config(args, planner_cfg.name), mllm.cfg, planner_cfg, tokenizer)
@@ -144,6 +166,9 @@ def setup(args, ckpt: Path):
     loaded = model.planner.load_state_dict(weights, strict=False)  # a study's own parts start fresh
     if loaded.unexpected_keys or not all(k.startswith(STUDY_PARTS) for k in loaded.missing_keys):
         raise ValueError(f"{args.init_from} does not fit the planner: {loaded}")
+    encoder = model.planner.encoder
+    if encoder.refine is not None:  # the refinement layers start as the trained decoder layer
+        encoder.refine.copy_from(encoder.agents.layers[-1])
     return model, tokenizer, None
 
 

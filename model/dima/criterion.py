@@ -8,7 +8,7 @@ from dataclasses import asdict
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from model.criterion import Criterion
+from model.criterion import Criterion, weight_key
 from model.dima.config import DiMAConfig
 from model.mllm.config import MLLMConfig
 from model.mllm.criterion import MLLMCriterion
@@ -70,4 +70,4 @@ class DiMACriterion(nn.Module):
         self.weights = asdict(planner.weights) | asdict(mllm_cfg.weights) | asdict(cfg.weights)
 
     def total(self, losses: dict[str, Tensor]) -> Tensor:
-        return sum(self.weights[k] * v for k, v in losses.items())
+        return sum(self.weights[weight_key(k)] * v for k, v in losses.items())

@@ -17,8 +17,8 @@ import math
 import torch
 from torch import Tensor, nn
 
+from model.decoder import DecoderLayer
 from model.mllm.prompt import question_tag
-from model.planner import DecoderLayer
 from model.world.camera import CAMERAS
 
 

@@ -10,8 +10,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
+from model.decoder import DecoderLayer
 from model.mllm.config import MLLMConfig
-from model.planner import DecoderLayer
 
 KINDS: tuple[str, ...] = ("bev", "agent", "map", "ego")  # LM order: the ego last, after what it sees
 

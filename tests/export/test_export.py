@@ -99,3 +99,13 @@ def test_seeded_agent_queries_export_with_parity(tmp_path):
     planner = Planner(replace(SMALL, heatmap_queries=True)).eval()
     path = export_onnx(planner, tmp_path / "seeded.onnx")
     assert max(parity(planner, path).values()) < PARITY_TOL_M
+
+
+def test_refined_agent_queries_export_with_parity(tmp_path):
+    """The refinement's distance-biased cross-attention (a 3-D float mask) holds to parity."""
+    torch.manual_seed(0)
+    planner = Planner(replace(SMALL, agent_refine=2))
+    with torch.no_grad():
+        planner.encoder.refine.gates.fill_(0.5)  # open, so the biased layers count in the plans
+    path = export_onnx(planner.eval(), tmp_path / "refined.onnx")
+    assert max(parity(planner, path).values()) < PARITY_TOL_M

@@ -71,6 +71,30 @@ def test_the_encoder_study_retrains_the_control_on_a_finer_grid(tmp_path, mllm_w
     assert main(args) == 2
 
 
+def test_the_agent_class_weight_is_the_runs_own_and_weighs_its_loss(
+    tmp_path, mllm_world, encoder_ckpt, mllm_run
+):
+    plain = logged(run(tmp_path, mllm_world, encoder_ckpt, mllm_run, "plain", "--control"))[0]
+    out = run(tmp_path, mllm_world, encoder_ckpt, mllm_run, "cls3", "--control", "--agent-cls-weight", "3")
+    heavy = logged(out)[0]
+    assert heavy["agent_cls"] == pytest.approx(plain["agent_cls"])  # the same first batch and weights
+    assert heavy["loss"] - plain["loss"] == pytest.approx(2 * plain["agent_cls"], rel=1e-4)
+    model, _, _ = load_dima(out / "checkpoint.pt")  # stored, so a resumed run weighs the same
+    assert model.planner.cfg.weights.agent_cls == 3.0
+
+
+def test_the_refinement_study_starts_from_the_trained_layer(tmp_path, mllm_world, encoder_ckpt, mllm_run):
+    out = run(tmp_path, mllm_world, encoder_ckpt, mllm_run, "refine", "--control", "--agent-refine", "2")
+    assert any(k.startswith("aux1.") for k in logged(out)[-1])  # every stage is supervised
+    model, _, _ = load_dima(out / "checkpoint.pt")
+    enc = model.planner.encoder
+    assert model.planner.cfg.agent_refine == 2 and len(enc.refine.layers) == 2
+    planner, _ = load_model(encoder_ckpt)
+    trained = planner.encoder.agents.layers[-1].state_dict()
+    start = enc.refine.layers[0].state_dict()  # two small steps from the copy: still near it
+    assert all(torch.allclose(start[k], v, atol=0.01) for k, v in trained.items())
+
+
 def test_the_encoder_study_retrains_the_control_on_larger_cameras(
     tmp_path, make_world, encoder_ckpt, mllm_run
 ):
