@@ -4,7 +4,7 @@ threshold counts the labelled agents once."""
 
 import numpy as np
 
-from model.class_probe import ClassProbe, table
+from model.class_probe import ClassProbe, localisation_table, table
 from model.perception_metrics import PerceptionMeter
 from model.world.classes import AGENT_CLASSES
 
@@ -47,3 +47,20 @@ def test_a_class_the_argmax_hides_is_found_on_its_own():
     assert car[0.3]["detections"] == 1 and car[0.3]["recall"] is None  # no car labelled
     assert probe.summary()["agents"]["pedestrian"] == 1  # counted once, not per threshold
     assert "| pedestrian | 1 | 0.50 / 1.00 | 0.00 / 0.00 | 0.00 / 0.00 |" in table(probe.summary())
+
+
+def test_the_localisation_table_asks_whether_any_query_is_there():
+    out, labels = frame()  # a pedestrian 10.5 m out with a query 0.5 m from it (pedestrian 0.25)
+    probe = ClassProbe()
+    probe.add(out, labels)
+    ped = probe.summary()["localisation"]["pedestrian"]
+    assert [b["agents"] for b in ped] == [0, 1, 0]  # the 10-20 m band
+    assert ped[1]["query_near"] == 1.0 and ped[1]["own_at_0.1"] == 1.0 and ped[1]["own_at_0.3"] == 0.0
+    assert ped[0]["query_near"] is None  # no agent in the band: undefined, not zero
+    labels = labels | {"agent_boxes": labels["agent_boxes"] + np.array([5.0, 0] + [0] * 6, np.float32)}
+    far = ClassProbe()
+    far.add(out, labels)  # now 15.5 m out, 5 m from the nearest query
+    assert far.summary()["localisation"]["pedestrian"][1]["query_near"] == 0.0
+    assert "| pedestrian | 0: - / - / - | 1: 1.00 / 1.00 / 0.00 | 0: - / - / - |" in localisation_table(
+        probe.summary()
+    )
