@@ -110,8 +110,9 @@ bench-mllm: $(STAMP)
 
 # Stage 2 (issue 15): DiMA over the shipped Tiny and its MLLM, and the control (stage 1 continued
 # from the same init on the same batches for the same steps, without the MLLM).
-# artifacts/dima_tiny is the 1,000-step run (67 minutes on one core); its control took 27.5.
-STAGE2_STEPS ?= 1000
+# artifacts/dima_tiny is the 4,000-step run (93 minutes on one core); its control, 37 (it ships as
+# artifacts/tiny_control_4k). The ablation's rows are 1,000 steps each (STAGE2_STEPS=1000).
+STAGE2_STEPS ?= 4000
 # NAME is tiny or base: DiMA over artifacts/NAME and the MLLM trained over its encoder
 # (artifacts/mllm_NAME), e.g. `make train-dima-tiny`, `make ship-dima-tiny`
 train-dima-%: $(STAMP)
