@@ -24,15 +24,17 @@ from collections.abc import Callable
 import torch
 from torch import Tensor, nn
 
+from model.decoder import DecoderLayer
 from model.world.labels import RANGE_X, RANGE_Y
 
 SIGMA_M = (3.0, 24.0)  # the heads' starting widths, geometrically spaced between these
 
 
 class AgentRefiner(nn.Module):
-    def __init__(self, layers: int, dim: int, heads: int, bev_size: tuple[int, int], layer: nn.Module):
+    def __init__(self, layers: int, bev_size: tuple[int, int], layer: DecoderLayer):
+        """``layers`` copies of ``layer`` (its width and heads), over a BEV grid of ``bev_size`` cells."""
         super().__init__()
-        self.heads = heads
+        self.heads = heads = layer.cross_attn.num_heads
         self.layers = nn.ModuleList(copy.deepcopy(layer) for _ in range(layers))
         self.gates = nn.Parameter(torch.zeros(layers))
         lo, hi = SIGMA_M
@@ -45,7 +47,7 @@ class AgentRefiner(nn.Module):
         self.register_buffer("cells", cells, persistent=False)
 
     @torch.no_grad()
-    def copy_from(self, layer: nn.Module) -> None:
+    def copy_from(self, layer: DecoderLayer) -> None:
         """Start every refinement layer as ``layer`` (the trained decoder's last)."""
         for own in self.layers:
             own.load_state_dict(layer.state_dict())

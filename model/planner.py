@@ -136,10 +136,8 @@ class SceneEncoder(nn.Module):
         self.agents = QueryDecoder(cfg.agent_queries, d, cfg.heads, cfg.decoder_layers, learned=not seeded)
         self.seeds = HeatmapQueries(cfg.agent_queries, d, AGENT_CLASSES, cfg.bev_size) if seeded else None
         self.readout = BevReadout(d) if cfg.agent_reads_bev else None
-        self.refine = None
-        if cfg.agent_refine:
-            last = self.agents.layers[-1]
-            self.refine = AgentRefiner(cfg.agent_refine, d, cfg.heads, cfg.bev_size, last)
+        refine = cfg.agent_refine
+        self.refine = AgentRefiner(refine, cfg.bev_size, self.agents.layers[-1]) if refine else None
         self.maps = QueryDecoder(cfg.map_queries, d, cfg.heads, cfg.decoder_layers)
         # agent heads: class logits, box (x, y, z, log l, log w, log h, sin, cos), velocity, future offsets
         self.agent_cls = nn.Linear(d, AGENT_CLASSES)

@@ -100,6 +100,11 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
         "supervised (start as copies of the trained layer behind a zero gate)",
     )
     p.add_argument(
+        "--refine-open",
+        action="store_true",
+        help="with --agent-refine: the refinement layers start open (gate 1), not as a no-op",
+    )
+    p.add_argument(
         "--agent-cls-weight",
         type=float,
         default=None,
@@ -169,6 +174,8 @@ def setup(args, ckpt: Path):
     encoder = model.planner.encoder
     if encoder.refine is not None:  # the refinement layers start as the trained decoder layer
         encoder.refine.copy_from(encoder.agents.layers[-1])
+        if args.refine_open:
+            encoder.refine.gates.data.fill_(1.0)
     return model, tokenizer, None
 
 

@@ -44,7 +44,7 @@ def test_it_starts_as_a_no_op_on_a_trained_planner():
 
 
 def test_the_bias_is_zero_at_the_centre_and_falls_with_distance():
-    refiner = AgentRefiner(1, 8, 2, (20, 10), DecoderLayer(8, 2))
+    refiner = AgentRefiner(1, (20, 10), DecoderLayer(8, 2))
     cell = refiner.cells[12 * 10 + 7]  # x in [6, 9] m, y in [6, 9] m: the cell's centre (7.5, 7.5)
     torch.testing.assert_close(cell, torch.tensor([7.5, 7.5]))
     bias = refiner.bias(cell.view(1, 1, 2), 0)  # [B*H, Q, M]
@@ -58,7 +58,7 @@ def test_the_bias_is_zero_at_the_centre_and_falls_with_distance():
 def test_a_narrow_head_reads_the_cell_its_query_stands_on():
     torch.manual_seed(0)
     layer = DecoderLayer(8, 1)
-    refiner = AgentRefiner(1, 8, 1, (20, 10), layer)
+    refiner = AgentRefiner(1, (20, 10), layer)
     with torch.no_grad():
         refiner.log_sigma.fill_(0.0)  # sigma 1 m: a 3 m cell away weighs e^-4.5 of its own
     bev = torch.randn(1, 200, 8)
