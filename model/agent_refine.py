@@ -1,7 +1,7 @@
 """Agent decoder layers that look near their previous estimate, each supervised (after SMCA-DETR's
 spatially modulated cross-attention and Deformable DETR's iterative box refinement).
 
-Measured on the 4,000-step Tiny control (3,000 val frames): a pedestrian within 10 m, 20 to 40
+Measured on the 4,000-step Tiny control (3,000 val frames): a pedestrian within 10 m, 20 to 55
 pixels tall in its camera, has any agent query within 2 m of it only 29% of the time (cars 87%),
 whatever its bearing, and no query near one scores it a pedestrian at 0.3. One decoder layer of
 global attention over the BEV must place every query from its content alone, and it settles where
