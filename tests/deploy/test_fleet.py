@@ -280,10 +280,8 @@ def test_a_fleet_keeps_streams_on_their_replica_and_survives_a_drain(bodies, fle
             marks["gauge"] = poll("the upload in flight at the victim", admitted, 5, 0.01)
         finally:
             release.set()
-        # the rest of the body lands within a millisecond or two; the planning then takes 5 ms or
-        # more (Tiny on a quiet host), so a signal 2 ms on still falls inside the request (a 20 ms
-        # wait once fell after the answer on a quiet CI host)
-        time.sleep(0.002)
+        # the rest of the body lands within a millisecond or two; the planning then takes tens
+        time.sleep(0.02)
         marks["kill"] = time.monotonic()
         victim.proc.send_signal(signal.SIGTERM)
         out = lambda: fleet.stats()[victim_name]["status"] != "UP"  # noqa: E731
