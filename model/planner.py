@@ -149,10 +149,9 @@ class SceneEncoder(nn.Module):
         for head in (self.agent_cls, self.map_cls, self.bev_agent_head):
             nn.init.constant_(head.bias, PRIOR_BIAS)  # focal-loss heads start at p = 0.01 (RetinaNet)
 
-    def centres(self, tokens: Tensor, ref: Tensor | None) -> Tensor:
-        """Agent tokens [B, Qa, C] -> centres [B, Qa, 2] in metres: anywhere in range, or near the
-        cell a seeded query started from (``ref``)."""
-        xy = self.agent_box(tokens)[..., :2]
+    def centres(self, xy: Tensor, ref: Tensor | None) -> Tensor:
+        """The box head's first two outputs [B, Qa, 2] -> centres [B, Qa, 2] in metres: anywhere in
+        range, or near the cell a seeded query started from (``ref``)."""
         if ref is None:
             return torch.tanh(xy) * xy.new_tensor([RANGE_X, RANGE_Y])
         return self.seeds.place(ref, xy)
@@ -160,8 +159,8 @@ class SceneEncoder(nn.Module):
     def agent_heads(self, tokens: Tensor, ref: Tensor | None, bev: Tensor | None = None) -> dict[str, Tensor]:
         """The agent heads on tokens [B, Qa, C]: logits, boxes, velocities, futures, and the tokens
         the planner reads (after the readout of ``bev``, when the config has it)."""
-        box = self.agent_box(tokens)
-        centres = self.centres(tokens, ref)  # [B, Qa, 2]
+        box = self.agent_box(tokens)  # run once: the centres come from its first two outputs
+        centres = self.centres(box[..., :2], ref)  # [B, Qa, 2]
         if self.readout is not None and bev is not None:  # the agent reads its own cell
             tokens = self.readout(tokens, centres, bev)
         offsets = self.agent_motion(tokens).reshape(*tokens.shape[:2], self.cfg.waypoints, 2)
@@ -226,7 +225,8 @@ class SceneEncoder(nn.Module):
         aux = []
         if self.refine is not None:
             q_pos = seeds[1] if seeds is not None else self.agents.pos.expand(b, -1, -1)
-            stages = self.refine(agent_tokens, q_pos, bev_tokens, bev_pos, lambda t: self.centres(t, ref))
+            centre_of = lambda t: self.centres(self.agent_box(t)[..., :2], ref)  # noqa: E731
+            stages = self.refine(agent_tokens, q_pos, bev_tokens, bev_pos, centre_of)
             aux = [self.agent_heads(t, ref) for t in [agent_tokens, *stages[:-1]]] if self.training else []
             agent_tokens = stages[-1]
         agents = self.agent_heads(agent_tokens, ref, bev)
