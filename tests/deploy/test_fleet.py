@@ -16,6 +16,7 @@ fails and says what to install.
 """
 
 import bisect
+import io
 import json
 import math
 import os
@@ -33,9 +34,10 @@ from pathlib import Path
 import httpx
 import pytest
 import yaml
+from PIL import Image
 
 from loadtest import haproxy
-from loadtest.frames import Bodies, camera_frames, load_keyframes
+from loadtest.frames import Bodies, Keyframe, camera_frames, load_keyframes
 from service.metrics import LATENCY_BUCKETS
 from tests.service.conftest import free_port, wait_for
 
@@ -138,6 +140,24 @@ def bodies(tmp_path_factory):
     return Bodies(load_keyframes(camera_frames("val", 0, FRAME_SIZE, root=tmp_path_factory.mktemp("frames"))))
 
 
+@pytest.fixture(scope="module")
+def large_bodies(bodies):
+    """The same keyframes as PNG: the same pixels (lossless), in a body over HAProxy's buffer.
+    HAProxy holds a body that fits its buffer until it has all of it (for its L7 retries), so only
+    a larger one reaches a replica while its upload is still under way."""
+    frames = [Keyframe({c: _png(j) for c, j in f.images.items()}, f.meta, "png") for f in bodies.keyframes]
+    large = Bodies(frames)
+    assert len(large.body(KILL_AT, "")) > 2 * haproxy.BUFSIZE
+    return large
+
+
+def _png(jpeg: bytes) -> bytes:
+    out = io.BytesIO()
+    with Image.open(io.BytesIO(jpeg)) as im:
+        im.save(out, format="PNG")
+    return out.getvalue()
+
+
 @pytest.fixture
 def fleet(tmp_path):
     balancer, prometheus = binary("haproxy", "haproxy"), binary("prometheus", "prometheus")
@@ -203,6 +223,14 @@ class Answer:
         return self.why == "fused"
 
 
+@dataclass
+class Hold:
+    """A keyframe sent from ``bodies`` whose upload stops halfway until ``until`` is set."""
+
+    bodies: Bodies
+    until: threading.Event
+
+
 def paused(body: bytes, until: threading.Event):
     """The body in two halves, the second once ``until`` is set: a slow uplink, mid-upload."""
     yield body[: len(body) // 2]
@@ -212,18 +240,20 @@ def paused(body: bytes, until: threading.Event):
 
 def drive(url: str, bodies: Bodies, stream: str, frames: range, start: float, on_send=None) -> list[Answer]:
     """One vehicle: keyframe k is due at ``start + (k - first) * PERIOD_S``, stamped ``k * PERIOD_S``;
-    the stream id travels in the header only, as a balancer reads it. ``on_send(k)`` may return an
-    event: that keyframe's upload then stops halfway until it is set."""
+    the stream id travels in the header only, as a balancer reads it. ``on_send(k)`` may return a
+    ``Hold`` for that keyframe."""
     out = []
     with httpx.Client(base_url=url, timeout=30, trust_env=False) as client:
         for k in frames:
             time.sleep(max(0.0, start + (k - frames[0]) * PERIOD_S - time.monotonic()))
-            body = bodies.body(k, "", meta=bodies.keyframes[k].meta | {"timestamp": k * PERIOD_S})
             hold = on_send(k) if on_send else None
-            headers = {"content-type": bodies.content_type, "content-length": str(len(body))}
+            source = hold.bodies if hold else bodies
+            body = source.body(k, "", meta=source.keyframes[k].meta | {"timestamp": k * PERIOD_S})
+            headers = {"content-type": source.content_type, "content-length": str(len(body))}
             headers["x-stream-id"] = stream
             sent = time.monotonic()
-            r = client.post("/plan?model=tiny", content=paused(body, hold) if hold else body, headers=headers)
+            content = paused(body, hold.until) if hold else body
+            r = client.post("/plan?model=tiny", content=content, headers=headers)
             why = r.json().get("previous_frame") if r.status_code == 200 else r.text[:200]
             out.append(Answer(k, sent, time.monotonic(), r.status_code, r.headers.get("x-served-by"), why))
     return out
@@ -242,7 +272,7 @@ def run_phase(fleet: Fleet, bodies: Bodies, frames: range, offsets: dict, on_sen
         return {s: f.result() for s, f in futures.items()}
 
 
-def test_a_fleet_keeps_streams_on_their_replica_and_survives_a_drain(bodies, fleet):
+def test_a_fleet_keeps_streams_on_their_replica_and_survives_a_drain(bodies, large_bodies, fleet):
     # -- phase 1: the streams find their replicas
     even = {s: i * PERIOD_S / len(STREAMS) for i, s in enumerate(STREAMS)}
     first = run_phase(fleet, bodies, FIRST_PHASE, even)
@@ -254,12 +284,11 @@ def test_a_fleet_keeps_streams_on_their_replica_and_survives_a_drain(bodies, fle
     load = {r: [s for s in STREAMS if home[s] == r] for r in REPLICAS}
     assert len([r for r in REPLICAS if load[r]]) > 1, load
 
-    # -- phase 2: SIGTERM the busiest replica while its first stream's keyframe KILL_AT is being
-    # planned there. To time it, that upload stops halfway until the victim has admitted it, then
-    # goes on; the signal follows 20 ms later (tests/service/test_drain.py covers a body finished
-    # after the signal). That
-    # stream sends first; the others 0.25-0.45 s after it, by when HAProxy's check (every CHECK_MS)
-    # has taken the victim out, so no request should meet the draining replica's 503.
+    # -- phase 2: SIGTERM the busiest replica while its first stream's keyframe KILL_AT is in flight
+    # there, by construction: that upload (over HAProxy's buffer, so it goes on to the victim as it
+    # comes) stops halfway; once the victim has admitted it, the signal; once the victim drains, the
+    # rest of the body. That stream sends first; the others 0.25-0.45 s after it, by when HAProxy's
+    # check (every CHECK_MS) has taken the victim out, so no request should meet its 503.
     victim_name = max(REPLICAS, key=lambda r: len(load[r]))
     victim, moved = fleet.replicas[victim_name], load[victim_name]
     rest = [s for s in STREAMS if s != moved[0]]
@@ -267,23 +296,23 @@ def test_a_fleet_keeps_streams_on_their_replica_and_survives_a_drain(bodies, fle
     sending, release = threading.Event(), threading.Event()
     marks: dict = {}
 
-    def on_send(stream: str, k: int) -> threading.Event | None:
+    def on_send(stream: str, k: int) -> Hold | None:
         if stream == moved[0] and k == KILL_AT:
             sending.set()
-            return release
+            return Hold(large_bodies, release)
         return None
 
     def kill() -> None:
         assert sending.wait(10), "the victim's stream never sent its keyframe"
         try:  # admitted once the victim counts it: the gauge moves past the door's drain check
             admitted = lambda: victim.in_flight(fleet.http)  # noqa: E731
-            marks["gauge"] = poll("the upload in flight at the victim", admitted, 5, 0.01)
+            marks["gauge"] = poll("the upload in flight at the victim", admitted, 5, 0.005)
+            marks["kill"] = time.monotonic()
+            victim.proc.send_signal(signal.SIGTERM)
+            draining = lambda: fleet.http.get(f"{victim.url}/readyz").status_code == 503  # noqa: E731
+            poll("the victim to begin its drain", draining, 2, 0.005)
         finally:
             release.set()
-        # the rest of the body lands within a millisecond or two; the planning then takes tens
-        time.sleep(0.02)
-        marks["kill"] = time.monotonic()
-        victim.proc.send_signal(signal.SIGTERM)
         out = lambda: fleet.stats()[victim_name]["status"] != "UP"  # noqa: E731
         poll("HAProxy to take the victim out", out, 2, 0.005)
         marks["out"] = time.monotonic()
