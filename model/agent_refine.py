@@ -13,7 +13,8 @@ between layers. The box and class heads are shared by every layer, and every lay
 supervised (``aux_agents``: DETR's auxiliary decoding losses), so each learns to place a query.
 
 A refinement layer starts as a copy of the trained decoder layer (``copy_from``) behind a gate at
-zero: at initialisation the tokens, and so the plans, are the planner's own.
+zero: at initialisation the tokens, and so the plans, are the planner's own. With ``look`` each
+layer first adds what the cameras show at the query's centre (``image_lookup``, from zero).
 """
 
 from __future__ import annotations
@@ -25,17 +26,21 @@ import torch
 from torch import Tensor, nn
 
 from model.decoder import DecoderLayer
+from model.image_lookup import ImageLookup
 from model.world.labels import RANGE_X, RANGE_Y
 
 SIGMA_M = (3.0, 24.0)  # the heads' starting widths, geometrically spaced between these
 
 
 class AgentRefiner(nn.Module):
-    def __init__(self, layers: int, bev_size: tuple[int, int], layer: DecoderLayer):
-        """``layers`` copies of ``layer`` (its width and heads), over a BEV grid of ``bev_size`` cells."""
+    def __init__(self, layers: int, bev_size: tuple[int, int], layer: DecoderLayer, look: bool = False):
+        """``layers`` copies of ``layer`` (its width and heads), over a BEV grid of ``bev_size``
+        cells; with ``look``, an image lookup before each."""
         super().__init__()
         self.heads = heads = layer.cross_attn.num_heads
         self.layers = nn.ModuleList(copy.deepcopy(layer) for _ in range(layers))
+        dim = layer.cross_attn.embed_dim
+        self.lookups = nn.ModuleList(ImageLookup(dim) for _ in range(layers)) if look else None
         self.gates = nn.Parameter(torch.zeros(layers))
         lo, hi = SIGMA_M
         sigma = torch.logspace(torch.log10(torch.tensor(lo)), torch.log10(torch.tensor(hi)), heads)
@@ -61,13 +66,24 @@ class AgentRefiner(nn.Module):
         return (-d2[:, None] * inv[None, :, None, None]).reshape(b * self.heads, q, -1)
 
     def forward(
-        self, tokens: Tensor, pos: Tensor, bev: Tensor, bev_pos: Tensor, centre_of: Callable[[Tensor], Tensor]
+        self,
+        tokens: Tensor,
+        pos: Tensor,
+        bev: Tensor,
+        bev_pos: Tensor,
+        centre_of: Callable[[Tensor], Tensor],
+        views: tuple[Tensor, Tensor, tuple[int, int]] | None = None,
     ) -> list[Tensor]:
         """tokens, pos [B, Q, C]; bev, bev_pos [B, M, C]; ``centre_of`` tokens -> centres [B, Q, 2]
-        (the shared box head). Returns the tokens after each layer, the last the final ones."""
+        (the shared box head); views: the backbone's features [B*6, C, h, w], ego2img [B, 6, 4, 4]
+        and the image size, for the lookups. Returns the tokens after each layer, the last the
+        final ones."""
         out = []
         for k, layer in enumerate(self.layers):
-            mask = self.bias(centre_of(tokens).detach(), k)
+            centres = centre_of(tokens).detach()
+            if self.lookups is not None:
+                tokens = self.lookups[k](tokens, centres, *views)
+            mask = self.bias(centres, k)
             tokens = tokens + self.gates[k] * (layer(tokens, pos, bev, bev_pos, mask) - tokens)
             out.append(tokens)
         return out

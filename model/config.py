@@ -44,6 +44,7 @@ class PlannerConfig:
     heatmap_queries: bool = False  # agent queries seeded at the dense heatmap's peaks (heatmap_queries.py)
     agent_reads_bev: bool = False  # each agent token adds the BEV at its predicted centre (bev_readout.py)
     agent_refine: int = 0  # agent decoder layers biased towards their last estimate (agent_refine.py)
+    agent_image_lookup: bool = False  # refinement layers sample the cameras at their query (image_lookup.py)
     map_queries: int = 16
     map_points: int = 20
     decoder_layers: int = 1

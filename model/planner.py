@@ -137,7 +137,10 @@ class SceneEncoder(nn.Module):
         self.seeds = HeatmapQueries(cfg.agent_queries, d, AGENT_CLASSES, cfg.bev_size) if seeded else None
         self.readout = BevReadout(d) if cfg.agent_reads_bev else None
         refine = cfg.agent_refine
-        self.refine = AgentRefiner(refine, cfg.bev_size, self.agents.layers[-1]) if refine else None
+        if cfg.agent_image_lookup and not refine:
+            raise ValueError("the image lookup runs in the refinement layers: it needs agent_refine")
+        look = cfg.agent_image_lookup
+        self.refine = AgentRefiner(refine, cfg.bev_size, self.agents.layers[-1], look) if refine else None
         self.maps = QueryDecoder(cfg.map_queries, d, cfg.heads, cfg.decoder_layers)
         # agent heads: class logits, box (x, y, z, log l, log w, log h, sin, cos), velocity, future offsets
         self.agent_cls = nn.Linear(d, AGENT_CLASSES)
@@ -184,13 +187,17 @@ class SceneEncoder(nn.Module):
         [B, 6, 4, 4] -> [B, *state_shape] (the lifted BEV, then the ground map). It is what the
         next frame fuses (``prev_bev``), so a stream and training see the same thing: one frame
         back, never a recursion."""
+        return self._lift(images, ego2img)[0]
+
+    def _lift(self, images: Tensor, ego2img: Tensor) -> tuple[Tensor, Tensor]:
+        """``lift_bev`` and the backbone's features [B*6, C, H/8, W/8] it lifted."""
         b = images.shape[0]
         h, w = images.shape[-2:]
         feats = self.backbone(images.reshape(b * NUM_CAMS, 3, h, w))  # [B*6, C, h/8, w/8]
         bev = self.lift(feats, ego2img, (h, w))
         if self.odometry is None:
-            return bev
-        return torch.cat([bev, self.odometry.ground_map(images, ego2img)], 1)
+            return bev, feats
+        return torch.cat([bev, self.odometry.ground_map(images, ego2img)], 1), feats
 
     def forward(
         self, images: Tensor, ego2img: Tensor, prev_bev: Tensor | None, has_prev: Tensor | None
@@ -203,7 +210,7 @@ class SceneEncoder(nn.Module):
         cfg = self.cfg
         b = images.shape[0]
         d = cfg.dim
-        bev_state = self.lift_bev(images, ego2img)  # [B, *state_shape]
+        bev_state, feats = self._lift(images, ego2img)  # [B, *state_shape], [B*6, C, H/8, W/8]
         bev = bev_state[:, :d]  # [B, C, nx, ny]
         if self.temporal is not None:
             if prev_bev is None:
@@ -226,7 +233,8 @@ class SceneEncoder(nn.Module):
         if self.refine is not None:
             q_pos = seeds[1] if seeds is not None else self.agents.pos.expand(b, -1, -1)
             centre_of = lambda t: self.centres(self.agent_box(t)[..., :2], ref)  # noqa: E731
-            stages = self.refine(agent_tokens, q_pos, bev_tokens, bev_pos, centre_of)
+            views = (feats, ego2img, tuple(images.shape[-2:]))
+            stages = self.refine(agent_tokens, q_pos, bev_tokens, bev_pos, centre_of, views)
             aux = [self.agent_heads(t, ref) for t in [agent_tokens, *stages[:-1]]] if self.training else []
             agent_tokens = stages[-1]
         agents = self.agent_heads(agent_tokens, ref, bev)

@@ -8,10 +8,13 @@ from torch import Tensor
 
 
 def to_views(ego2img: Tensor, points: Tensor, image_hw: tuple[int, int]) -> tuple[Tensor, Tensor]:
-    """ego2img [B, 6, 4, 4], homogeneous points [N, 4] (ego frame, metres), for images of size
-    image_hw -> (grid [B, 6, N, 2] in grid_sample's [-1, 1] coordinates, valid [B, 6, N]: the
-    point lies in front of the camera and inside its image)."""
-    proj = torch.einsum("bkij,nj->bkni", ego2img, points)  # [B, 6, N, 4]
+    """ego2img [B, 6, 4, 4], homogeneous points [N, 4] or, one set per frame, [B, N, 4] (ego frame,
+    metres), for images of size image_hw -> (grid [B, 6, N, 2] in grid_sample's [-1, 1]
+    coordinates, valid [B, 6, N]: the point lies in front of the camera and inside its image)."""
+    if points.dim() == 3:
+        proj = torch.einsum("bkij,bnj->bkni", ego2img, points)  # [B, 6, N, 4]
+    else:
+        proj = torch.einsum("bkij,nj->bkni", ego2img, points)
     depth = proj[..., 2]
     uv = proj[..., :2] / depth.clamp(min=1e-3).unsqueeze(-1)
     h, w = image_hw

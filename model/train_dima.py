@@ -105,6 +105,12 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
         help="with --agent-refine: the refinement layers start open (gate 1), not as a no-op",
     )
     p.add_argument(
+        "--agent-image-lookup",
+        action="store_true",
+        help="with --agent-refine: each refinement layer adds the camera features at its query's "
+        "centre (DETR3D; starts as a no-op)",
+    )
+    p.add_argument(
         "--agent-cls-weight",
         type=float,
         default=None,
@@ -153,7 +159,8 @@ def setup(args, ckpt: Path):
         planner_cfg = replace(planner_cfg, bev_size=tuple(args.bev_size))
         weights = resize_bev_grid(weights, planner_cfg.bev_size)
     planner_cfg = with_image_size(args, planner_cfg)
-    study = {k: True for k in ("heatmap_queries", "lift_mix_heights", "agent_reads_bev") if getattr(args, k)}
+    studied = ("heatmap_queries", "lift_mix_heights", "agent_reads_bev", "agent_image_lookup")
+    study = {k: True for k in studied if getattr(args, k)}
     planner_cfg = replace(planner_cfg, **study, lift_subdiv=args.lift_subdiv or planner_cfg.lift_subdiv)
     if args.agent_refine:
         planner_cfg = replace(planner_cfg, agent_refine=args.agent_refine)

@@ -109,3 +109,15 @@ def test_refined_agent_queries_export_with_parity(tmp_path):
         planner.encoder.refine.gates.fill_(0.5)  # open, so the biased layers count in the plans
     path = export_onnx(planner.eval(), tmp_path / "refined.onnx")
     assert max(parity(planner, path).values()) < PARITY_TOL_M
+
+
+def test_agent_queries_that_look_at_the_cameras_export_with_parity(tmp_path):
+    """The image lookup's per-frame projection (a batched einsum) and its grid_sample hold to parity."""
+    torch.manual_seed(0)
+    planner = Planner(replace(SMALL, agent_refine=1, agent_image_lookup=True))
+    with torch.no_grad():
+        planner.encoder.refine.gates.fill_(1.0)
+        for look in planner.encoder.refine.lookups:  # non-zero, so the lookup counts in the plans
+            torch.nn.init.normal_(look.proj.weight, std=0.05)
+    path = export_onnx(planner.eval(), tmp_path / "looking.onnx")
+    assert max(parity(planner, path).values()) < PARITY_TOL_M

@@ -84,11 +84,17 @@ def test_the_agent_class_weight_is_the_runs_own_and_weighs_its_loss(
 
 
 def test_the_refinement_study_starts_from_the_trained_layer(tmp_path, mllm_world, encoder_ckpt, mllm_run):
-    out = run(tmp_path, mllm_world, encoder_ckpt, mllm_run, "refine", "--control", "--agent-refine", "2")
+    study = ("--control", "--agent-refine", "2", "--agent-image-lookup")
+    out = run(tmp_path, mllm_world, encoder_ckpt, mllm_run, "refine", *study)
     assert any(k.startswith("aux1.") for k in logged(out)[-1])  # every stage is supervised
     model, _, _ = load_dima(out / "checkpoint.pt")
     enc = model.planner.encoder
     assert model.planner.cfg.agent_refine == 2 and len(enc.refine.layers) == 2
+    assert model.planner.cfg.agent_image_lookup and len(enc.refine.lookups) == 2
+    # the lookup runs in the refinement layers: without them, refused with a message
+    args = ["--init-from", str(encoder_ckpt), "--init-mllm", str(mllm_run), "--data", str(mllm_world),
+            "--out", str(tmp_path / "refused"), "--control", "--agent-image-lookup"]  # fmt: skip
+    assert main(args) == 2
     planner, _ = load_model(encoder_ckpt)
     trained = planner.encoder.agents.layers[-1].state_dict()
     start = enc.refine.layers[0].state_dict()  # two small steps from the copy: still near it
