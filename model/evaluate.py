@@ -116,7 +116,8 @@ def predict_planner(
             if meter is not None:
                 heads = {k: out[k].numpy() for k in PERCEPTION_KEYS}
                 for k, i in enumerate(idx):
-                    meter.add({n: v[k] for n, v in heads.items()}, {n: v[i] for n, v in labels.items()})
+                    frame_labels = {n: v[i] for n, v in labels.items()}
+                    meter.add({n: v[k] for n, v in heads.items()}, frame_labels, reader.meta[i]["scene"])
             for k, g in enumerate(live):
                 state[g] = out["bev_state"][k]
             bar.update(len(idx))
@@ -281,15 +282,23 @@ def perception_text(p: dict) -> str:
     def f(v) -> str:
         return "n/a" if v is None else f"{v:.2f}"
 
+    ci = p.get("intervals", {})
+
+    def fi(v, name: str, score: str) -> str:  # the score and its 95% interval over scenes
+        span = ci.get(name, {}).get(score)
+        return f(v) if v is None or span is None else f"{v:.2f} [{span[0]:.2f}, {span[1]:.2f}]"
+
     chamfer = "n/a" if p["map_chamfer_m"] is None else f"{p['map_chamfer_m']:.2f} m"
-    text = (f"\nPerception heads (score >= 0.3): agents precision {f(p['agent_precision'])}, recall "
-            f"{f(p['agent_recall'])} (within 2 m, same class); map Chamfer {chamfer}, recall "
+    agents = [fi(p["agent_precision"], "agents", "precision"), fi(p["agent_recall"], "agents", "recall")]
+    text = (f"\nPerception heads (score >= 0.3): agents precision {agents[0]}, recall {agents[1]} "
+            f"(within 2 m, same class; 95% over scenes); map Chamfer {chamfer}, recall "
             f"{f(p['map_recall'])} (within 1.5 m)\n")  # fmt: skip
     if per := p.get("per_class"):
-        text += "\n| Agent class | Precision | Recall | Detections | Labelled |\n|---|---:|---:|---:|---:|\n"
+        text += ("\n| Agent class | Precision [95% over scenes] | Recall | Detections | Labelled |\n"
+                 "|---|---:|---:|---:|---:|\n")  # fmt: skip
         for name, c in per.items():
-            text += f"| {name} | {f(c['precision'])} | {f(c['recall'])} | {c['detections']} | {c['agents']} |"
-            text += "\n"
+            cells = [fi(c["precision"], name, "precision"), fi(c["recall"], name, "recall")]
+            text += f"| {name} | {' | '.join(cells)} | {c['detections']} | {c['agents']} |\n"
     return text
 
 

@@ -4,13 +4,15 @@ within ``radius`` of a not yet matched ground-truth centre of the same class (gr
 first); precision and recall over all frames, in total and per agent class (a detection counts
 for the class it predicts, a labelled agent for its own; a hit is both). Map: each predicted
 polyline's mean distance to the nearest labelled polyline of its class (a one-sided Chamfer), and
-the share of labelled polylines with a prediction within ``map_radius``.
+the share of labelled polylines with a prediction within ``map_radius``. The agent scores carry
+95% intervals over scenes (DESIGN §5), from each frame's counts and the scene it belongs to.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from model.bootstrap import ratio_bootstrap
 from model.postprocess import decode_agents, decode_map
 from model.world.classes import AGENT_CLASSES
 
@@ -20,11 +22,17 @@ class PerceptionMeter:
         self.threshold, self.radius, self.map_radius = threshold, radius, map_radius
         # per agent class [C]: hits, detections and labelled agents; the totals are their sums
         self.hits, self.dets, self.gts = (np.zeros(len(AGENT_CLASSES), np.int64) for _ in range(3))
+        self.frames: list[np.ndarray] = []  # per frame [3, C]: its hits, detections, agents
+        self.scenes: list[int] = []
         self.chamfer: list[float] = []
         self.map_found = self.map_gts = 0
 
-    def add(self, out: dict[str, np.ndarray], labels: dict[str, np.ndarray]) -> None:
-        """One frame: ``out`` the planner's outputs (batch axis dropped), ``labels`` its labels."""
+    def add(
+        self, out: dict[str, np.ndarray], labels: dict[str, np.ndarray], scene: int | None = None
+    ) -> None:
+        """One frame: ``out`` the planner's outputs (batch axis dropped), ``labels`` its labels,
+        ``scene`` the scene it belongs to (None: a scene of its own)."""
+        before = np.stack([self.hits, self.dets, self.gts])
         dets = decode_agents(out["agent_logits"], out["agent_boxes"], out["agent_vel"], out["agent_future"],
                              self.threshold)  # fmt: skip
         m = labels["agent_mask"].astype(bool)
@@ -38,6 +46,8 @@ class PerceptionMeter:
                 self.hits[d["cls"]] += 1
             self.dets[d["cls"]] += 1
         np.add.at(self.gts, gt_cls.astype(np.int64), 1)
+        self.frames.append(np.stack([self.hits, self.dets, self.gts]) - before)
+        self.scenes.append(len(self.scenes) if scene is None else scene)
 
         mm = labels["map_mask"].astype(bool)
         gt_pts, gt_cls = labels["map_points"][mm], labels["map_cls"][mm]
@@ -74,4 +84,23 @@ class PerceptionMeter:
             "map_chamfer_m": float(np.mean(self.chamfer)) if self.chamfer else None,
             "map_recall": ratio(self.map_found, self.map_gts), "map_elements": self.map_gts,
             "per_class": per_class,
+            "intervals": self.intervals(),
         }  # fmt: skip
+
+    def intervals(self) -> dict[str, dict[str, list[float] | None]]:
+        """95% intervals over scenes: {"agents" (all classes) or a class name: {"precision",
+        "recall": [low, high], or None where the score is undefined}}."""
+        if not self.frames:
+            return {}
+        counts, scenes = np.stack(self.frames), np.asarray(self.scenes)  # [N, 3, C], [N]
+        hits, dets, gts = counts[:, 0], counts[:, 1], counts[:, 2]  # each [N, C]
+
+        def ci(num: np.ndarray, den: np.ndarray) -> list[float] | None:
+            if not den.sum():
+                return None
+            return list(ratio_bootstrap(num, den, scenes)[1:])
+
+        out = {"agents": {"precision": ci(hits.sum(1), dets.sum(1)), "recall": ci(hits.sum(1), gts.sum(1))}}
+        for c, name in enumerate(AGENT_CLASSES):
+            out[name] = {"precision": ci(hits[:, c], dets[:, c]), "recall": ci(hits[:, c], gts[:, c])}
+        return out

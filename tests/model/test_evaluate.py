@@ -105,6 +105,8 @@ def test_cli_writes_tables_for_every_subset_and_method(small_world, checkpoints,
     assert sum(results["val"]["scenarios"].values()) == len(reader)
     assert out.read_text().count("\n") < 2000  # the per-frame lists each on one line
     assert {"car", "pedestrian", "barrier"} <= set(report["perception"]["per_class"])
+    lo, hi = report["perception"]["intervals"]["agents"]["recall"]  # over the world's scenes
+    assert lo <= report["perception"]["agent_recall"] <= hi
     md = (tmp_path / "e.md").read_text()
     assert "Reaction split" in md and "Headline" in md and "vs constant velocity" in md
 
