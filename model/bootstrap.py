@@ -26,7 +26,9 @@ def _draws(n_scenes: int, n: int, seed: int) -> np.ndarray:
 
 def _interval(stats: np.ndarray, level: float) -> tuple[float, float]:
     """The central ``level`` interval of the draws' statistics; a draw whose denominator is zero
-    (a resample that holds none of the counted items) is NaN and left out."""
+    (a resample that holds none of the counted items, or a relative change from zero) is NaN or
+    infinite and left out."""
+    stats = np.where(np.isfinite(stats), stats, np.nan)
     if np.isnan(stats).all():  # no draw holds a counted item (e.g. a 0 / 0 share)
         return float("nan"), float("nan")
     lo, hi = np.nanquantile(stats, [(1 - level) / 2, (1 + level) / 2])
