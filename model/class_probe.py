@@ -44,8 +44,11 @@ class ClassProbe:
         # per class and band: agents, with a query near, with a near query scoring its class at OWN[i]
         self.band = np.zeros((len(AGENT_CLASSES), len(BANDS_M), 2 + len(OWN)), np.int64)
 
-    def add(self, out: dict[str, np.ndarray], labels: dict[str, np.ndarray]) -> None:
-        """One frame: ``out`` agent_logits [Q, C] and agent_boxes [Q, 8]; ``labels`` its labels."""
+    def add(
+        self, out: dict[str, np.ndarray], labels: dict[str, np.ndarray], scene: int | None = None
+    ) -> None:
+        """One frame: ``out`` agent_logits [Q, C] and agent_boxes [Q, 8]; ``labels`` its labels;
+        ``scene`` is the meters' common signature (``evaluate.predict_planner``), unused here."""
         prob = 1 / (1 + np.exp(-out["agent_logits"]))  # [Q, C]
         xy = out["agent_boxes"][:, :2]  # [Q, 2]
         m = labels["agent_mask"].astype(bool)

@@ -2,6 +2,8 @@
 higher car score is found at a low enough threshold, a far detection is no hit, and every
 threshold counts the labelled agents once."""
 
+import json
+
 import numpy as np
 
 from model.class_probe import ClassProbe, localisation_table, table
@@ -64,3 +66,15 @@ def test_the_localisation_table_asks_whether_any_query_is_there():
     assert "| pedestrian | 0: - / - / - | 1: 1.00 / 1.00 / 0.00 | 0: - / - / - |" in localisation_table(
         probe.summary()
     )
+
+
+def test_the_command_scores_a_checkpoint_on_a_split(small_world, checkpoints, tmp_path, capsys):
+    from model.class_probe import main
+
+    out = tmp_path / "probe.json"
+    args = ["--checkpoint", str(checkpoints["tiny"]), "--data", str(small_world), "--json", str(out)]
+    assert main(args) == 0
+    summary = json.loads(out.read_text())
+    assert {"pedestrian", "car", "localisation"} <= set(summary)
+    assert "Is a query there?" in capsys.readouterr().out
+    assert main([*args[:2], "--data", str(tmp_path / "nowhere")]) == 2
