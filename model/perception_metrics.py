@@ -20,9 +20,8 @@ from model.world.classes import AGENT_CLASSES
 class PerceptionMeter:
     def __init__(self, threshold: float = 0.3, radius: float = 2.0, map_radius: float = 1.5):
         self.threshold, self.radius, self.map_radius = threshold, radius, map_radius
-        # per agent class [C]: hits, detections and labelled agents; the totals are their sums
-        self.hits, self.dets, self.gts = (np.zeros(len(AGENT_CLASSES), np.int64) for _ in range(3))
-        self.frames: list[np.ndarray] = []  # per frame [3, C]: its hits, detections, agents
+        # per frame [3, C]: its hits, detections and labelled agents by agent class; the totals are their sums
+        self.frames: list[np.ndarray] = []
         self.scenes: list[int] = []
         self.chamfer: list[float] = []
         self.map_found = self.map_gts = 0
@@ -32,7 +31,7 @@ class PerceptionMeter:
     ) -> None:
         """One frame: ``out`` the planner's outputs (batch axis dropped), ``labels`` its labels,
         ``scene`` the scene it belongs to (None: a scene of its own)."""
-        before = np.stack([self.hits, self.dets, self.gts])
+        counts = np.zeros((3, len(AGENT_CLASSES)), np.int64)  # hits, detections, agents
         dets = decode_agents(out["agent_logits"], out["agent_boxes"], out["agent_vel"], out["agent_future"],
                              self.threshold)  # fmt: skip
         m = labels["agent_mask"].astype(bool)
@@ -43,10 +42,10 @@ class PerceptionMeter:
             ok = free & (gt_cls == d["cls"]) & (dist <= self.radius)
             if ok.any():
                 free[np.flatnonzero(ok)[np.argmin(dist[ok])]] = False
-                self.hits[d["cls"]] += 1
-            self.dets[d["cls"]] += 1
-        np.add.at(self.gts, gt_cls.astype(np.int64), 1)
-        self.frames.append(np.stack([self.hits, self.dets, self.gts]) - before)
+                counts[0, d["cls"]] += 1
+            counts[1, d["cls"]] += 1
+        np.add.at(counts[2], gt_cls.astype(np.int64), 1)
+        self.frames.append(counts)
         self.scenes.append(len(self.scenes) if scene is None else scene)
 
         mm = labels["map_mask"].astype(bool)
@@ -72,11 +71,12 @@ class PerceptionMeter:
         def ratio(a: int, b: int) -> float | None:
             return a / b if b else None
 
-        hits, dets, gts = int(self.hits.sum()), int(self.dets.sum()), int(self.gts.sum())
+        by_class = np.sum(self.frames, 0) if self.frames else np.zeros((3, len(AGENT_CLASSES)), np.int64)
+        hits, dets, gts = (int(v) for v in by_class.sum(1))
         per_class = {
             name: {"precision": ratio(int(h), int(d)), "recall": ratio(int(h), int(g)),
                    "detections": int(d), "agents": int(g)}
-            for name, h, d, g in zip(AGENT_CLASSES, self.hits, self.dets, self.gts, strict=True)
+            for name, h, d, g in zip(AGENT_CLASSES, *by_class, strict=True)
         }  # fmt: skip
         return {
             "agent_precision": ratio(hits, dets), "agent_recall": ratio(hits, gts),

@@ -80,18 +80,24 @@ def test_per_class_precision_and_recall():
     assert s["agent_precision"] == s["agent_recall"] == 0.5 and (s["agent_detections"], s["agents"]) == (2, 2)
 
 
-def test_the_agent_scores_carry_intervals_over_scenes():
-    """Ten scenes of two frames: in half of them the pedestrian is missed. The pooled recall is
-    3/4 with an interval around it that scenes, not frames, make (a scene's two frames move
-    together); a class never labelled has none."""
+def over_scenes(named: bool) -> PerceptionMeter:
+    """Ten scenes of two frames, the pedestrian missed in every other scene; ``named=False`` adds
+    the same frames without their scene, each then a scene of its own."""
     meter = PerceptionMeter()
     for scene in range(10):
         for _ in range(2):
             out, labels = frame()
             if scene % 2:
                 out["agent_logits"][1] = -BIG
-            meter.add(out, labels, scene)
-    s = meter.summary()
+            meter.add(out, labels, scene if named else None)
+    return meter
+
+
+def test_the_agent_scores_carry_intervals_over_scenes():
+    """In half of ten scenes the pedestrian is missed. The pooled recall is 3/4 with an interval
+    around it that scenes, not frames, make (a scene's two frames move together); a class never
+    labelled has none."""
+    s = over_scenes(named=True).summary()
     ci = s["intervals"]
     assert s["agent_recall"] == 0.75 and ci["agents"]["recall"][0] < 0.75 < ci["agents"]["recall"][1]
     assert s["per_class"]["pedestrian"]["recall"] == 0.5
@@ -100,12 +106,5 @@ def test_the_agent_scores_carry_intervals_over_scenes():
     assert ci["car"]["recall"] == [1.0, 1.0] and ci["car"]["precision"] == [1.0, 1.0]
     assert ci["truck"] == {"precision": None, "recall": None}
     # the same frames each their own scene: twice the independent items, a narrower interval
-    alone = PerceptionMeter()
-    for scene in range(10):
-        for _ in range(2):
-            out, labels = frame()
-            if scene % 2:
-                out["agent_logits"][1] = -BIG
-            alone.add(out, labels)
-    lo2, hi2 = alone.summary()["intervals"]["pedestrian"]["recall"]
+    lo2, hi2 = over_scenes(named=False).summary()["intervals"]["pedestrian"]["recall"]
     assert hi2 - lo2 < hi - lo
