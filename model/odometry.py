@@ -95,14 +95,9 @@ class GroundOdometry(nn.Module):
         ground = torch.stack([level, views], 1).reshape(b, CHANNELS, self.gx, self.gy)
         return pack(ground, self.k)
 
-    def forward(self, state: Tensor, prev_state: Tensor, has_prev: Tensor) -> dict[str, Tensor]:
-        """state, prev_state: packed ground maps [B, 2*k*k, nx, ny]; has_prev [B].
-
-        Returns motion [B, 2] (arc length m, yaw change rad; zero without a previous frame) and
-        profile [B, S + T]: the best correlation at each candidate arc length (S of them), then at
-        each yaw change (T), zero without a previous frame. The profile is for the planner: where
-        the road looks alike along the lane (solid lines), or traffic keeps pace with the ego,
-        the best match can lie, and a second peak says so."""
+    def correlation(self, state: Tensor, prev_state: Tensor) -> Tensor:
+        """state, prev_state: packed ground maps [B, 2*k*k, nx, ny] -> ncc [B, K]: this frame's crop
+        against the previous map warped by each candidate motion (``candidates``, arc-major)."""
         b = state.shape[0]
         cur = unpack(state, self.k)[:, :, self.crop[0], self.crop[1]].reshape(b, CHANNELS, -1)  # [B, 2, n]
         warp = self.warp.unsqueeze(0).expand(b, -1, -1, -1)  # [B, K, n, 2]
@@ -113,7 +108,18 @@ class GroundOdometry(nn.Module):
         a = a - (a * m).sum(-1, keepdim=True) / n.unsqueeze(-1)
         b_ = b_ - (b_ * m).sum(-1, keepdim=True) / n.unsqueeze(-1)
         cov = (a * b_ * m).sum(-1)
-        ncc = cov / ((a * a * m).sum(-1) * (b_ * b_ * m).sum(-1)).clamp(min=1e-8).sqrt()  # [B, K]
+        return cov / ((a * a * m).sum(-1) * (b_ * b_ * m).sum(-1)).clamp(min=1e-8).sqrt()
+
+    def forward(self, state: Tensor, prev_state: Tensor, has_prev: Tensor) -> dict[str, Tensor]:
+        """state, prev_state: packed ground maps [B, 2*k*k, nx, ny]; has_prev [B].
+
+        Returns motion [B, 2] (arc length m, yaw change rad; zero without a previous frame) and
+        profile [B, S + T]: the best correlation at each candidate arc length (S of them), then at
+        each yaw change (T), zero without a previous frame. The profile is for the planner: where
+        the road looks alike along the lane (solid lines), or traffic keeps pace with the ego,
+        the best match can lie, and a second peak says so."""
+        b = state.shape[0]
+        ncc = self.correlation(state, prev_state)  # [B, K]
         p = torch.softmax(ncc * self.log_temperature.exp(), -1)
         keep = has_prev.float().view(b, 1)
         motion = (p @ self.candidates) * keep  # [B, 2]
