@@ -15,10 +15,9 @@ is detached, as the refinement's is.
 from __future__ import annotations
 
 import torch
-import torch.nn.functional as F
 from torch import Tensor, nn
 
-from model.projection import to_views
+from model.projection import sample_in_views
 
 HEIGHTS_M = (0.5, 1.0, 1.6)  # above the ground: a pedestrian's legs, hips, shoulders; a car's body
 
@@ -27,14 +26,9 @@ def sample_views(feats: Tensor, ego2img: Tensor, image_hw: tuple[int, int], poin
     """feats [B*6, C, h, w] (the six views of each frame in a row), ego2img [B, 6, 4, 4] for images
     of size image_hw, points [B, N, 3] metres (ego frame) -> [B, N, C]: the mean of the features
     sampled where each point lands, over the views it lands in (zero where none sees it)."""
-    b, n = points.shape[:2]
-    views = ego2img.shape[1]
-    c = feats.shape[1]
     homogeneous = torch.cat([points, torch.ones_like(points[..., :1])], -1)  # [B, N, 4]
-    grid, valid = to_views(ego2img, homogeneous, image_hw)  # [B, 6, N, 2], [B, 6, N]
-    at = F.grid_sample(feats, grid.reshape(b * views, n, 1, 2), mode="bilinear", align_corners=False)
-    at = at.reshape(b, views, c, n)  # [B*6, C, N, 1] -> [B, 6, C, N]
-    w = valid.reshape(b, views, 1, n).float()
+    at, seen = sample_in_views(feats, ego2img, image_hw, homogeneous)  # [B, 6, C, N], [B, 6, N]
+    w = seen.unsqueeze(2)  # [B, 6, 1, N]
     return ((at * w).sum(1) / w.sum(1).clamp(min=1.0)).transpose(1, 2)  # [B, N, C]
 
 

@@ -4,11 +4,10 @@ averages the backbone features sampled there (BEVFormer's spatial cross-attentio
 from __future__ import annotations
 
 import torch
-import torch.nn.functional as F
 from torch import Tensor, nn
 
 from model.config import PlannerConfig
-from model.projection import to_views
+from model.projection import sample_in_views
 from model.world.labels import RANGE_X, RANGE_Y
 
 NUM_CAMS = 6
@@ -55,11 +54,9 @@ class BevLifter(nn.Module):
         b = ego2img.shape[0]
         c = feats.shape[1]
         fx, fy = self.nx * self.s, self.ny * self.s
-        grid, valid = to_views(ego2img, self.points, image_hw)  # [B, 6, N, 2], [B, 6, N]
-        grid = grid.reshape(b * NUM_CAMS, -1, 1, 2)
-        sampled = F.grid_sample(feats, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
+        sampled, seen = sample_in_views(feats, ego2img, image_hw, self.points)  # [B, 6, C, N], [B, 6, N]
         sampled = sampled.reshape(b, NUM_CAMS, c, fx * fy, self.nz)  # [B, 6, C, pillars, heights]
-        w = valid.reshape(b, NUM_CAMS, 1, fx * fy, self.nz).float()
+        w = seen.reshape(b, NUM_CAMS, 1, fx * fy, self.nz)
         if self.mix is None:
             bev = (sampled * w).sum((1, 4)) / w.sum((1, 4)).clamp(min=1.0)  # [B, C, pillars]
             bev = bev.reshape(b, c, fx, fy)

@@ -23,7 +23,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from model.config import PlannerConfig
-from model.projection import to_views
+from model.projection import sample_in_views
 from model.world.labels import RANGE_X, RANGE_Y  # the BEV range; the ground map covers the same
 
 MATCH_X, MATCH_Y = 16.0, 8.0  # m, the part of this frame's map that is matched: near, well resolved
@@ -86,10 +86,8 @@ class GroundOdometry(nn.Module):
         """images uint8 [B, 6, 3, H, W], ego2img [B, 6, 4, 4] -> packed ground map [B, 2*k*k, nx, ny]."""
         b, v, _, h, w = images.shape
         grey = images.float().mean(2, keepdim=True).reshape(b * v, 1, h, w) / 255.0
-        grid, seen = to_views(ego2img, self.ground, (h, w))  # [B, 6, N, 2], [B, 6, N]
-        seen = seen.float()
-        sampled = F.grid_sample(grey, grid.reshape(b * v, -1, 1, 2), align_corners=False)
-        sampled = sampled.reshape(b, v, -1)  # [B, 6, N]
+        sampled, seen = sample_in_views(grey, ego2img, (h, w), self.ground)  # [B, 6, 1, N], [B, 6, N]
+        sampled = sampled[:, :, 0]  # [B, 6, N]
         views = seen.sum(1)
         level = (sampled * seen).sum(1) / views.clamp(min=1.0)
         ground = torch.stack([level, views], 1).reshape(b, CHANNELS, self.gx, self.gy)
