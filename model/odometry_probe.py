@@ -59,10 +59,11 @@ def probe(odo: GroundOdometry, reader: WorldReader, labels: dict, scenes: int, p
     plans: dict[str, list] = {"true": [], "true, no accel.": [], "odometry": []}
     chains = scene_chains(reader)[::scenes]
     for chain in tqdm(chains, unit="scene", desc="odometry probe"):
-        prev_map, prev_bev = None, None
+        prev_map, states = None, {}
         for i in chain:
             images, ego2img = _images(reader, i), torch.from_numpy(labels["ego2img"][i][None])
             ground = odo.ground_map(images, ego2img)
+            read = None
             if prev_map is not None:
                 ncc = odo.correlation(ground, prev_map)  # [1, K]
                 read = odo(ground, prev_map, torch.ones(1))["motion"][0].numpy()
@@ -73,10 +74,8 @@ def probe(odo: GroundOdometry, reader: WorldReader, labels: dict, scenes: int, p
                 rows["ncc_true"].append(float(ncc[0, near]))
                 rows["ncc_zero"].append(float(ncc[0, zero]))
                 rows["ncc_best"].append(float(ncc.max()))
-                if planner is not None:
-                    prev_bev = _plan_all(planner, images, ego2img, labels, i, read, prev_bev, plans)
-            elif planner is not None:
-                prev_bev = _plan_all(planner, images, ego2img, labels, i, None, None, plans)
+            if planner is not None:
+                states = _plan_all(planner, images, ego2img, labels, i, read, states, plans)
             prev_map = ground
     out = {k: np.asarray(v) for k, v in rows.items()}
     if planner is not None:
@@ -84,18 +83,18 @@ def probe(odo: GroundOdometry, reader: WorldReader, labels: dict, scenes: int, p
     return out
 
 
-def _plan_all(planner, images, ego2img, labels, i, read, prev_bev, plans) -> dict:
-    """Plan frame i under each status (the stream state follows each); a first frame has no
-    odometry reading: it plans with the true status, and is left out of the comparison."""
+def _plan_all(planner, images, ego2img, labels, i, read, states: dict, plans: dict) -> dict:
+    """Plan frame i under each status, each with its own stream (``states``: status -> the
+    previous frame's bev_state; returns this frame's). A first frame has no odometry reading
+    (``read`` None): it plans with the true status, and is left out of the comparison."""
     true = torch.from_numpy(labels["ego_status"][i][None])
     no_accel = true.clone()
     no_accel[:, 1] = 0.0
     odo = no_accel if read is None else torch.tensor([[read[0] / KEYFRAME_S, 0.0, read[1] / KEYFRAME_S]])
     command = torch.from_numpy(labels["command"][i][None])
-    state = {} if prev_bev is None else prev_bev
     nxt = {}
     for name, status in (("true", true), ("true, no accel.", no_accel), ("odometry", odo)):
-        prev = state.get(name)
+        prev = states.get(name)
         has = torch.ones(1) if prev is not None else torch.zeros(1)
         prev = prev if prev is not None else torch.zeros(1, *planner.state_shape)
         out = planner(images, ego2img, command, status, prev, has)
