@@ -111,11 +111,11 @@ class GroundOdometry(nn.Module):
     def forward(self, state: Tensor, prev_state: Tensor, has_prev: Tensor) -> dict[str, Tensor]:
         """state, prev_state: packed ground maps [B, 2*k*k, nx, ny]; has_prev [B].
 
-        Returns motion [B, 2] (arc length m, yaw change rad; zero without a previous frame) and
+        Returns motion [B, 2] (arc length m, yaw change rad; zero without a previous frame),
         profile [B, S + T]: the best correlation at each candidate arc length (S of them), then at
-        each yaw change (T), zero without a previous frame. The profile is for the planner: where
-        the road looks alike along the lane (solid lines), or traffic keeps pace with the ego,
-        the best match can lie, and a second peak says so."""
+        each yaw change (T), zero without a previous frame, and ncc [B, K] (``correlation``). The
+        profile is for the planner: where the road looks alike along the lane (solid lines), or
+        traffic keeps pace with the ego, the best match can lie, and a second peak says so."""
         b = state.shape[0]
         ncc = self.correlation(state, prev_state)  # [B, K]
         p = torch.softmax(ncc * self.log_temperature.exp(), -1)
@@ -123,7 +123,7 @@ class GroundOdometry(nn.Module):
         motion = (p @ self.candidates) * keep  # [B, 2]
         grid = ncc.reshape(b, self.arcs, self.yaws)
         profile = torch.cat([grid.max(2).values, grid.max(1).values], 1) * keep  # [B, S + T]
-        return {"motion": motion, "profile": profile}
+        return {"motion": motion, "profile": profile, "ncc": ncc}
 
 
 def motion_target(ego_history: Tensor) -> Tensor:

@@ -65,8 +65,8 @@ def probe(odo: GroundOdometry, reader: WorldReader, labels: dict, scenes: int, p
             ground = odo.ground_map(images, ego2img)
             read = None
             if prev_map is not None:
-                ncc = odo.correlation(ground, prev_map)  # [1, K]
-                read = odo(ground, prev_map, torch.ones(1))["motion"][0].numpy()
+                seen = odo(ground, prev_map, torch.ones(1))
+                ncc, read = seen["ncc"], seen["motion"][0].numpy()  # [1, K], [2]
                 near = int(np.argmin(np.abs(cand - truth[i]).sum(1)))
                 rows["index"].append(i)
                 rows["true"].append(truth[i])
@@ -78,8 +78,8 @@ def probe(odo: GroundOdometry, reader: WorldReader, labels: dict, scenes: int, p
                 states = _plan_all(planner, images, ego2img, labels, i, read, states, plans)
             prev_map = ground
     out = {k: np.asarray(v) for k, v in rows.items()}
-    if planner is not None:
-        out["plans"] = {k: dict(v) for k, v in plans.items()}
+    if planner is not None:  # each status's trajectories [n, 6, 2], in the order of out["index"]
+        out["plans"] = {k: np.stack(v) if v else np.zeros((0, 6, 2), np.float32) for k, v in plans.items()}
     return out
 
 
@@ -99,7 +99,7 @@ def _plan_all(planner, images, ego2img, labels, i, read, states: dict, plans: di
         prev = prev if prev is not None else torch.zeros(1, *planner.state_shape)
         out = planner(images, ego2img, command, status, prev, has)
         if read is not None:
-            plans[name].append((i, out["trajectory"][0].numpy()))
+            plans[name].append(out["trajectory"][0].numpy())
         nxt[name] = out["bev_state"]
     return nxt
 
@@ -109,6 +109,10 @@ def report(rows: dict, reader: WorldReader, labels: dict) -> dict:
     speed = rows["true"][:, 0] / KEYFRAME_S
     err = np.abs(rows["read"][:, 0] - rows["true"][:, 0]) / KEYFRAME_S
     flat = rows["ncc_zero"] >= rows["ncc_true"]
+    plan_l2 = {  # per status, each frame's L2 averaged over its waypoints [n]
+        k: np.linalg.norm(t - labels["ego_future"][rows["index"]], axis=-1).mean(-1)
+        for k, t in rows.get("plans", {}).items()
+    }
     out = {}
     for name in [*sorted(set(scenario)), "all"]:
         m = scenario == name if name != "all" else np.ones(len(scenario), bool)
@@ -119,10 +123,8 @@ def report(rows: dict, reader: WorldReader, labels: dict) -> dict:
             "moving": int(moving.sum()),
             "no_motion_share": float(flat[moving].mean()) if moving.any() else None,
         }  # fmt: skip
-        for plan, pairs in rows.get("plans", {}).items():
-            idx = [i for i in pairs if reader.meta[i]["scenario"] == name or name == "all"]
-            l2 = [np.linalg.norm(pairs[i] - labels["ego_future"][i], axis=-1).mean() for i in idx]
-            out[name][f"l2 ({plan})"] = float(np.mean(l2))
+        for plan, l2 in plan_l2.items():
+            out[name][f"l2 ({plan})"] = float(l2[m].mean())
     return out
 
 

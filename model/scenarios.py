@@ -41,16 +41,16 @@ def by_scenario(report: dict, scenario: np.ndarray) -> dict:
     return out
 
 
-def markdown(table: dict, digits: tuple[int, int] = (2, 2)) -> str:
+def markdown(table: dict) -> str:
     methods = [k for k in table["all"] if k != "frames"]
     head = ["scenario", "frames"] + [f"{m}: L2 Ave_all (m) / exact col. (%)" for m in methods]
     lines = ["| " + " | ".join(head) + " |", "|---|---:" + "|---" * len(methods) + "|"]
 
-    def cell(v: tuple[float, float, float], d: int) -> str:
-        return f"{v[0]:.{d}f} [{v[1]:.{d}f}, {v[2]:.{d}f}]"
+    def cell(v: tuple[float, float, float]) -> str:
+        return f"{v[0]:.2f} [{v[1]:.2f}, {v[2]:.2f}]"
 
     for name, row in table.items():
-        cells = [f"{cell(row[m]['l2'], digits[0])} / {cell(row[m]['col'], digits[1])}" for m in methods]
+        cells = [f"{cell(row[m]['l2'])} / {cell(row[m]['col'])}" for m in methods]
         lines.append(f"| {name} | {row['frames']} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
