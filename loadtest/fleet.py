@@ -1,5 +1,5 @@
 """``python -m loadtest fleet [--replicas 3] [--model tiny] [--streams 12] [--duration 20s]
-[--frame-size 450x800] [--json FILE]``: a fleet's throughput beside one replica's, in one run.
+[--pin] [--frame-size 450x800] [--json FILE]``: a fleet's throughput beside one replica's, in one run.
 
 Starts ``--replicas`` dima-serve processes (one ONNX Runtime thread each, as a pod of one core runs)
 and HAProxy in front of them (``loadtest.haproxy``: hashing on ``X-Stream-Id``), then drives the
@@ -9,7 +9,10 @@ HAProxy. For each run it prints frames per second, p50 and p99, errors, and the 
 used over the run (the load generator, HAProxy, every replica; % of one core) with the machine's
 busy share; then the fleet's throughput over the one replica's. A replica's throughput is bounded
 by its cores: on a machine with fewer free cores than replicas the ratio measures the machine,
-and the report says so when the fleet run kept the machine busy.
+and the report says so when the fleet run kept the machine busy. ``--pin`` confines replica ``rK``
+to one core (the K-th usable core, round robin), as a one-CPU pod's limit does: then the one-replica
+run has one core and the fleet up to one a replica, so the ratio shows how the fleet scales per core
+on a machine with fewer cores than a fleet needs (the load generator and HAProxy stay unpinned).
 
 Exit 0 when both runs were measured, 1 when a run answered no frame, 2 on bad input (haproxy not
 installed, a model not in ``--model-dir``, fewer streams than replicas).
@@ -54,6 +57,7 @@ def add_parser(sub) -> None:
     s.add_argument("--streams", type=positive(int), default=12, help="vehicles in the closed loop")
     s.add_argument("--duration", type=duration, default=20.0, help="per run (default 20s)")
     s.add_argument("--ort-threads", type=positive(int), default=1, help="ONNX Runtime threads a replica")
+    s.add_argument("--pin", action="store_true", help="confine each replica to one core, round robin")
     add_frames_args(s, (450, 800))
     s.add_argument("--json", type=Path, help="also write the figures here")
 
@@ -83,6 +87,13 @@ def check(args) -> str:
     if args.replicas > (os.cpu_count() or 1) * 8:
         raise Refused(f"--replicas {args.replicas} on {os.cpu_count()} cores is not a measurement")
     return binary
+
+
+def replica_cores(replicas: int, pin: bool) -> dict[str, set[int] | None]:
+    """The cores each replica ``rK`` may use: one apiece, round robin over the usable ones, with
+    ``pin``; otherwise all of them (None)."""
+    usable = sorted(os.sched_getaffinity(0))
+    return {f"r{i + 1}": ({usable[i % len(usable)]} if pin else None) for i in range(replicas)}
 
 
 def drive(url: str, bodies: Bodies, model: str, stream: str, until: float, rows: list) -> None:
@@ -150,10 +161,10 @@ def table(runs: list[Run]) -> str:
 def measure(args, binary: str, bodies: Bodies, tmp: Path) -> list[Run]:
     procs, pids, urls = [], {}, {}
     try:
-        for i in range(1, args.replicas + 1):  # one at a time: a replica loading beside another is slower
-            name = f"r{i}"
+        # one at a time: a replica loading beside another is slower
+        for name, cpus in replica_cores(args.replicas, args.pin).items():
             extra = ["--replica", name, "--decode_threads", "1", "--warmup_runs", "3"]
-            proc, urls[name] = launch(args.model_dir, [args.model], args.ort_threads, extra=extra)
+            proc, urls[name] = launch(args.model_dir, [args.model], args.ort_threads, extra=extra, cpus=cpus)
             procs.append(proc)
             pids[name] = proc.pid
         port, stats_port = unused_port(), unused_port()
@@ -205,12 +216,16 @@ def main(args) -> int:
     one, fleet = runs
     ratio = fleet.fps / one.fps if one.fps else None
     host = machine()
+    cores = replica_cores(args.replicas, args.pin)
+    pinned = "; " + ", ".join(f"{n} on core {min(c)}" for n, c in cores.items()) if args.pin else ""
     print(f"{args.model}: {args.replicas} replicas behind HAProxy, {args.streams} vehicles in a closed loop, "
           f"{args.duration:g} s a run, {frames_label(args)}; "
-          f"{host['cpus_usable']} usable cores ({host['cpu_model']})")  # fmt: skip
+          f"{host['cpus_usable']} usable cores ({host['cpu_model']}){pinned}")  # fmt: skip
     print(table(runs))
     if ratio is not None:
-        print(f"fleet / one replica: {ratio:.2f}x frames per second (ideal {args.replicas}x)")
+        # pinned, a replica has one core, so the fleet can add at most the cores its replicas cover
+        ideal = len({min(c) for c in cores.values()}) if args.pin else args.replicas
+        print(f"fleet / one replica: {ratio:.2f}x frames per second (ideal {ideal}x)")
     if fleet.machine_busy_pct is not None and fleet.machine_busy_pct >= BUSY_PCT:
         cores = host["cpus_usable"]
         print(f"the machine was {fleet.machine_busy_pct:.0f}% busy in the fleet run: its {cores} cores,"
@@ -218,6 +233,6 @@ def main(args) -> int:
               "fleet (the CPU columns say where they went)")  # fmt: skip
     if args.json:
         figures = {"runs": [asdict(r) for r in runs], "ratio": ratio, "machine": host,
-                   "replicas": args.replicas, "streams": args.streams}  # fmt: skip
+                   "replicas": args.replicas, "streams": args.streams, "pinned": args.pin}  # fmt: skip
         args.json.write_text(json.dumps(figures, indent=1))
     return 0 if one.fps and fleet.fps else 1

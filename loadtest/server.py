@@ -5,6 +5,7 @@ server's own ``dima_settings_info`` metric rather than guessed from defaults."""
 from __future__ import annotations
 
 import json
+import os
 import re
 import socket
 import subprocess
@@ -25,14 +26,23 @@ def unused_port() -> int:
 
 
 def launch(
-    model_dir: Path, models: list[str], threads: int, ready_s: float = 120.0, extra: Sequence[str] = ()
+    model_dir: Path,
+    models: list[str],
+    threads: int,
+    ready_s: float = 120.0,
+    extra: Sequence[str] = (),
+    cpus: set[int] | None = None,
 ) -> tuple[subprocess.Popen, str]:
-    """Start ``python -m service`` on a free loopback port (``extra``: more of its flags); return
-    it once ``/readyz`` says 200."""
+    """Start ``python -m service`` on a free loopback port (``extra``: more of its flags; ``cpus``:
+    the cores it may run on, as a pod's CPU limit confines it); return it once ``/readyz`` says 200."""
     port = unused_port()
     argv = [sys.executable, "-m", "service", "--port", str(port), "--model_dir", str(model_dir),
             "--models", json.dumps(models), "--ort_threads", str(threads), *extra]  # fmt: skip
-    proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    # set in the child before exec, so every thread the server starts inherits it (affinity is per thread)
+    pin = None if cpus is None else (lambda: os.sched_setaffinity(0, cpus))
+    proc = subprocess.Popen(
+        argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, preexec_fn=pin
+    )
     base = f"http://127.0.0.1:{port}"
     give_up = time.monotonic() + ready_s
     with httpx.Client(base_url=base, timeout=1, trust_env=False) as client:

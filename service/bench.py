@@ -5,10 +5,14 @@ For each model and two kinds of frame (model-size PNGs, camera-size 1600x900 JPE
 from ``examples/frame0``): p50/p99 of the very same frame planned by ONNX Runtime alone (decoded
 once, then ``session.run``), then p50/p99 of ``POST /plan`` over HTTP from one sequential client
 against a real ``dima-serve`` process started with the same threads; their ratio, and the
-server's own breakdown (decode, queue, inference) from the responses. A third row per model
-posts the decoded tensors themselves to ``/v2/models/{name}/infer`` (KServe V2 with the binary
-tensor extension: no image codec on either side), against the same ``session.run``. The two
-halves run one after the other, never at once: on two cores they would skew each other.
+server's own breakdown (decode, queue, inference) from the responses. Two more rows per model
+post the decoded tensors themselves to ``/v2/models/{name}/infer`` (KServe V2 with the binary
+tensor extension: no image codec on either side), against the same ``session.run``: once from
+``tritonclient.http``, the client V2 users run, and once from httpx, whose own cost per request
+(about 0.8 ms more than tritonclient's for this body on an echo server, measured here) is the
+client's, not the server's. ONNX Runtime alone (in this process, the server idle) and the
+requests run in alternating blocks of a tenth of ``--runs``, never at once: on two cores they would
+skew each other, and apart in time a shared host's drift lands in the ratio (compare within a run).
 """
 
 from __future__ import annotations
@@ -21,6 +25,8 @@ import socket
 import subprocess
 import sys
 import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -34,7 +40,7 @@ from service.schemas import PlanMeta
 from service.tensors import DTYPES
 
 EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "frame0"
-V2 = "tensors, /v2 infer"
+V2_CLIENTS = {"tensors, /v2 infer (tritonclient)": "tritonclient", "tensors, /v2 infer (httpx)": "httpx"}
 
 
 def camera_frames(folder: Path = EXAMPLE) -> dict[str, bytes]:
@@ -61,16 +67,33 @@ def decoded(model: ServedModel, frames: dict[str, bytes], meta: PlanMeta) -> Pla
     return PlanInput(images, ego2img, meta.command_index, np.asarray(meta.ego_status, np.float32), None)
 
 
-def ort_alone(model: ServedModel, item: PlanInput, runs: int) -> list[float]:
-    """Seconds per ``session.run`` of the decoded frame, after a warm-up; the service's own feed."""
+def alternate(model: ServedModel, item: PlanInput, send: Callable[[], dict | None], runs: int,
+              blocks: int = 10) -> dict:  # fmt: skip
+    """``runs`` calls each of ``session.run`` on the decoded frame (ONNX Runtime alone, the service's
+    own feed) and of ``send`` (one request to the server), in alternating blocks, so both meet the
+    host in the same minutes; the first few of each warm the caches and the connection. ->
+    {"ort": seconds, "times": seconds, "server_ms": the median of each server timing, or None}."""
     for _ in range(5):
         model.run([item])
-    times = []
-    for _ in tqdm(range(runs), desc=f"ORT {model.name}", unit="run", leave=False):
-        t = time.perf_counter()
-        model.run([item])
-        times.append(time.perf_counter() - t)
-    return times
+        send()
+    ort, times, server = [], [], []
+    per_block = max(1, runs // blocks)
+    with tqdm(total=2 * runs, desc=f"ORT alone / server {model.name}", unit="call", leave=False) as bar:
+        while len(times) < runs:
+            n = min(per_block, runs - len(times))
+            for _ in range(n):
+                t = time.perf_counter()
+                model.run([item])
+                ort.append(time.perf_counter() - t)
+            for _ in range(n):
+                t = time.perf_counter()
+                timing = send()
+                times.append(time.perf_counter() - t)
+                if timing is not None:
+                    server.append(timing)
+            bar.update(2 * n)
+    med = {k: float(np.median([s[k] for s in server])) for k in server[0]} if server else None
+    return {"ort": ort, "times": times, "server_ms": med}
 
 
 def free_port() -> int:
@@ -103,26 +126,24 @@ def start_server(model_dir: Path, models: list[str], threads: int, extra: tuple[
     raise RuntimeError("dima-serve did not become ready in 120 s")
 
 
-def over_http(url: str, model: str, frames: dict[str, bytes], meta: PlanMeta, runs: int) -> dict:
-    """Client-side seconds per ``POST /plan`` (one connection, kept alive), and the server's timings."""
+@contextmanager
+def plan_sender(url: str, model: str, frames: dict[str, bytes], meta: PlanMeta) -> Iterator[Callable]:
+    """A call that sends one ``POST /plan`` (httpx, one connection kept alive) and returns the
+    server's timing breakdown."""
     import httpx
 
     kind = "image/jpeg" if frames[CAMERAS[0]].startswith(b"\xff\xd8") else "image/png"
     files = [(cam, (cam, data, kind)) for cam, data in frames.items()]
     files.append(("meta", ("meta.json", meta.model_dump_json(exclude_none=True), "application/json")))
-    times, server = [], []
     with httpx.Client(base_url=url, timeout=30) as client:
-        for i in tqdm(range(runs + 5), desc=f"HTTP {model}", unit="req", leave=False):
-            t = time.perf_counter()
+
+        def send() -> dict:
             r = client.post("/plan", params={"model": model}, files=files)
-            took = time.perf_counter() - t
             if r.status_code != 200:
                 raise RuntimeError(f"/plan answered {r.status_code}: {r.text[:300]}")
-            if i >= 5:  # the first few warm the connection and the caches
-                times.append(took)
-                server.append(r.json()["timing"])
-    med = {k: float(np.median([s[k] for s in server])) for k in server[0]}
-    return {"times": times, "server_ms": med}
+            return r.json()["timing"]
+
+        yield send
 
 
 def v2_body(feed: dict[str, np.ndarray]) -> tuple[bytes, dict[str, str]]:
@@ -136,22 +157,42 @@ def v2_body(feed: dict[str, np.ndarray]) -> tuple[bytes, dict[str, str]]:
     return body, headers
 
 
-def over_v2(url: str, model: str, feed: dict[str, np.ndarray], runs: int) -> dict:
-    """Client-side seconds per V2 infer of the raw tensors (one connection, kept alive)."""
+@contextmanager
+def v2_sender(url: str, model: str, feed: dict[str, np.ndarray], client: str) -> Iterator[Callable]:
+    """A call that sends one V2 infer of the raw tensors (one connection, kept alive) from
+    ``client``: ``tritonclient``, the protocol's own client (its C HTTP transport; it builds the
+    body from the arrays each call, as a user's code does), or ``httpx`` posting a ready body, the
+    client the ``/plan`` rows use. V2 answers carry no timing breakdown: it returns None."""
+    if client == "tritonclient":
+        import tritonclient.http as triton
+
+        inputs = []
+        for name, value in feed.items():
+            tensor = triton.InferInput(name, list(value.shape), DTYPES[value.dtype.name])
+            tensor.set_data_from_numpy(np.ascontiguousarray(value), binary_data=True)
+            inputs.append(tensor)
+        outputs = [triton.InferRequestedOutput("trajectory", binary_data=True)]
+        conn = triton.InferenceServerClient(url.removeprefix("http://"), connection_timeout=30)
+
+        def send() -> None:  # tritonclient raises on an error answer
+            conn.infer(model, inputs, outputs=outputs)
+
+        try:
+            yield send
+        finally:
+            conn.close()
+        return
     import httpx
 
     body, headers = v2_body(feed)
-    times = []
-    with httpx.Client(base_url=url, timeout=30) as client:
-        for i in tqdm(range(runs + 5), desc=f"V2 {model}", unit="req", leave=False):
-            t = time.perf_counter()
-            r = client.post(f"/v2/models/{model}/infer", content=body, headers=headers)
-            took = time.perf_counter() - t
+    with httpx.Client(base_url=url, timeout=30) as conn:
+
+        def send() -> None:
+            r = conn.post(f"/v2/models/{model}/infer", content=body, headers=headers)
             if r.status_code != 200:
                 raise RuntimeError(f"/v2 infer answered {r.status_code}: {r.text[:300]}")
-            if i >= 5:
-                times.append(took)
-    return {"times": times, "server_ms": None}
+
+        yield send
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -169,25 +210,23 @@ def main(argv: list[str] | None = None) -> int:
     meta_json = json.loads((EXAMPLE / "meta.json").read_text())
     meta = PlanMeta(command=meta_json["command"], ego_status=meta_json["ego_status"])
     cameras = camera_frames()
+    models = {name: ServedModel(args.model_dir / name, args.threads) for name in args.models}
+    frames = {(name, kind): data for name, model in models.items()
+              for kind, data in (("png model-size", model_size_pngs(cameras, model.image_size)),
+                                 ("jpeg 1600x900", cameras))}  # fmt: skip
     cases: dict[tuple[str, str], dict] = {}
-    for name in args.models:
-        model = ServedModel(args.model_dir / name, args.threads)
-        items = {}
-        for kind, frames in (("png model-size", model_size_pngs(cameras, model.image_size)),
-                             ("jpeg 1600x900", cameras)):  # fmt: skip
-            items[kind] = item = decoded(model, frames, meta)
-            cases[name, kind] = {"frames": frames, "ort": ort_alone(model, item, args.runs)}
-        # the model-size PNG frame again, as the tensors a V2 client sends
-        item = items["png model-size"]
-        cases[name, V2] = {"feed": model.feed([item]), "ort": ort_alone(model, item, args.runs)}
-        del model
     proc, url = start_server(args.model_dir, args.models, args.threads)
     try:
-        for (name, kind), case in cases.items():
-            if kind == V2:
-                case |= over_v2(url, name, case["feed"], args.runs)
-            else:
-                case |= over_http(url, name, case["frames"], meta, args.runs)
+        for name, model in models.items():
+            for kind in ("png model-size", "jpeg 1600x900"):
+                item = decoded(model, frames[name, kind], meta)
+                with plan_sender(url, name, frames[name, kind], meta) as send:
+                    cases[name, kind] = alternate(model, item, send, args.runs)
+            # the model-size PNG frame again, as the tensors a V2 client sends
+            item = decoded(model, frames[name, "png model-size"], meta)
+            for kind, client in V2_CLIENTS.items():
+                with v2_sender(url, name, model.feed([item]), client) as send:
+                    cases[name, kind] = alternate(model, item, send, args.runs)
     finally:
         proc.terminate()
         proc.wait(10)

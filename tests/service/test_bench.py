@@ -11,7 +11,13 @@ def test_bench_compares_ort_and_http_for_both_frame_kinds(model_repo, tmp_path, 
                  "--json", str(out)]) == 0  # fmt: skip
     rows = json.loads(out.read_text())["rows"]
     assert {(r["model"], r["frames"]) for r in rows} == {
-        (m, k) for m in ("tiny", "base") for k in ("png model-size", "jpeg 1600x900", "tensors, /v2 infer")
+        (m, k)
+        for m in ("tiny", "base")
+        for k in (
+            "png model-size",
+            "jpeg 1600x900",
+            *(f"tensors, /v2 infer ({c})" for c in ("tritonclient", "httpx")),
+        )
     }
     for r in rows:
         assert r["http_p50_ms"] > 0 and r["ort_p50_ms"] > 0
