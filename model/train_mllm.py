@@ -48,6 +48,9 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
              "Q-formers and tag pointer, which read the encoder's tokens, start fresh",
     )  # fmt: skip
     p.add_argument("--no-tag-pointer", action="store_true", help="the LM reads object tags as text alone")
+    p.add_argument("--tag-grounding", action="store_true",
+                   help="also train the tag pointer to name the tagged object's class, place and motion "
+                        "(model/mllm/grounding.py; a fresh head, training only)")  # fmt: skip
     p.add_argument("--lm-hidden", type=int, default=LMConfig.hidden)
     p.add_argument("--lm-layers", type=int, default=LMConfig.layers)
     p.add_argument("--lm-heads", type=int, default=LMConfig.heads)
@@ -75,14 +78,14 @@ def setup(args, out_dir: Path, reader: WorldReader):
         model, tokenizer, state = load_mllm(ckpt)
         return model, tokenizer, state
     if args.init_mllm:
-        return *warm_start(args.init_mllm, not args.no_tag_pointer), None
+        return *warm_start(args.init_mllm, not args.no_tag_pointer, grounding=args.tag_grounding), None
     from model.checkpoint import config_from
 
     planner_state = torch.load(args.init_from, map_location="cpu", weights_only=False)
     planner_cfg = config_from(planner_state)
     if args.init_lm:
         encoder = (planner_cfg, planner_state["model"])
-        return *warm_start(args.init_lm, not args.no_tag_pointer, encoder), None
+        return *warm_start(args.init_lm, not args.no_tag_pointer, encoder, args.tag_grounding), None
     if args.lm:
         tokenizer = load_tokenizer(args.lm)
     else:
@@ -91,7 +94,8 @@ def setup(args, out_dir: Path, reader: WorldReader):
         tokenizer.save_pretrained(out_dir / "tokenizer")
     lm = LMConfig(hidden=args.lm_hidden, layers=args.lm_layers, heads=args.lm_heads, ffn=args.lm_ffn,
                   vocab_size=len(tokenizer), pretrained=str(args.lm) if args.lm else None)  # fmt: skip
-    cfg = replace(over_encoder(MLLMConfig(lm=lm), planner_cfg), tag_pointer=not args.no_tag_pointer)
+    cfg = replace(over_encoder(MLLMConfig(lm=lm), planner_cfg), tag_pointer=not args.no_tag_pointer,
+                  tag_grounding=args.tag_grounding)  # fmt: skip
     model = build_mllm(cfg, planner_cfg, tokenizer)
     model.planner.load_state_dict(planner_state["model"])
     return model, tokenizer, None
@@ -113,21 +117,23 @@ def over_encoder(cfg: MLLMConfig, planner_cfg: PlannerConfig) -> MLLMConfig:
 LANGUAGE_SIDE = ("lm.", "plan_token", "plan_head.", "adapter.kind.")
 
 
-def warm_start(path: str, tag_pointer: bool, encoder: tuple[PlannerConfig, dict] | None = None):
+def warm_start(
+    path: str, tag_pointer: bool, encoder: tuple[PlannerConfig, dict] | None = None, grounding: bool = False
+):
     """(model, tokenizer): the MLLM at ``path``, its weights, tokenizer and scene encoder, with a
-    freshly initialised tag pointer added if asked for. With ``encoder`` (another encoder's config
-    and weights) only its language side (``LANGUAGE_SIDE``) is kept, and the Q-formers that read the
-    encoder's tokens start fresh too."""
+    freshly initialised tag pointer (and tag grounding head) added if asked for. With ``encoder``
+    (another encoder's config and weights) only its language side (``LANGUAGE_SIDE``) is kept, and
+    the Q-formers that read the encoder's tokens start fresh too."""
     _, tokenizer, state = load_mllm(path)
-    cfg = replace(MLLMConfig.from_dict(state["config"]), tag_pointer=tag_pointer)
+    cfg = replace(MLLMConfig.from_dict(state["config"]), tag_pointer=tag_pointer, tag_grounding=grounding)
     planner_cfg = PlannerConfig.from_dict(state["planner_config"])
-    weights, fresh = state["model"], ("pointer.",)  # what may be missing: it starts fresh
+    weights, fresh = state["model"], ("pointer.", "grounding.")  # what may be missing: it starts fresh
     if encoder is not None:
         planner_cfg, planner_weights = encoder
         cfg = over_encoder(cfg, planner_cfg)
         weights = {k: v for k, v in weights.items() if k.startswith(LANGUAGE_SIDE)}
         weights |= {f"planner.{k}": v for k, v in planner_weights.items()}
-        fresh = ("pointer.", "adapter.qformers.")
+        fresh = ("pointer.", "grounding.", "adapter.qformers.")
     model = build_mllm(cfg, planner_cfg, tokenizer)
     missing, unexpected = model.load_state_dict(weights, strict=False)
     if unexpected or any(not k.startswith(fresh) for k in missing):
@@ -207,6 +213,8 @@ def main(argv: list[str] | None = None) -> int:
             sched.step()
             step += 1
             shown = {"ce": f"{losses['lm_ce'].item():.3f}", "l1": f"{losses['llm_plan_l1'].item():.2f}"}
+            if "tag_cls_ce" in losses:
+                shown["tag"] = f"{losses['tag_cls_ce'].item():.2f}"
             book.after(step, loss, losses, sched.get_last_lr()[0], shown)
             if book.save_due(step):
                 extra = {"optimizer": opt.state_dict(), "scheduler": sched.state_dict(),

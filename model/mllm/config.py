@@ -33,6 +33,8 @@ class MLLMLossWeights:
 
     lm_ce: float = 1.0  # next-token cross-entropy on the answer tokens
     llm_plan_l1: float = 1.0  # the LLM ego planning head, on the commanded mode
+    tag_cls_ce: float = 1.0  # tag grounding (grounding.py): the tagged object's class ...
+    tag_state_l1: float = 1.0  # ... and its place and motion; both only with ``tag_grounding``
 
 
 @dataclass(frozen=True)
@@ -53,6 +55,7 @@ class MLLMConfig:
     waypoints: int = 6
     scene_drop: float = 0.1  # training: chance the scene tokens are zeroed, so "blind" is a trained prior
     tag_pointer: bool = True  # one more scene token, read where the question's tag points (pointer.py)
+    tag_grounding: bool = False  # a training-only head on the pointer's token (grounding.py)
     lm: LMConfig = field(default_factory=LMConfig)
     weights: MLLMLossWeights = field(default_factory=MLLMLossWeights)
 

@@ -13,7 +13,8 @@ import torch
 from torch.utils.data import Dataset
 
 from model.mllm.cache import BeamCache
-from model.mllm.prompt import answer_text, prompt_text, question_tag
+from model.mllm.grounding import tag_targets
+from model.mllm.prompt import answer_text, prompt_text, question_row, question_tag
 from model.world.reader import WorldReader
 
 
@@ -42,6 +43,7 @@ class QADataset(Dataset):
         self.masks = [np.asarray(e[1], np.int64) for e in enc]
         tags = [question_tag(qa["question"]) for _, qa in self.pairs]
         self.tags = np.asarray(tags, np.float32).reshape(-1, 4)  # [pairs, 4]
+        self.rows = [question_row(qa["question"]) for _, qa in self.pairs]  # the tagged agent, or -1
 
     def __len__(self) -> int:
         return len(self.pairs)
@@ -49,11 +51,15 @@ class QADataset(Dataset):
     def __getitem__(self, k: int) -> dict[str, torch.Tensor]:
         i, _ = self.pairs[k]
         lab = self.reader.labels(i)
+        cls, state, state_mask = tag_targets(lab, self.rows[k])
         return {
             "beam": self.cache[i],
             "input_ids": torch.from_numpy(self.ids[k]),
             "answer_mask": torch.from_numpy(self.masks[k]),
             "tag": torch.from_numpy(self.tags[k]),
+            "tag_cls": torch.tensor(cls),
+            "tag_state": torch.from_numpy(state),
+            "tag_state_mask": torch.from_numpy(state_mask),
             "command": torch.tensor(int(lab["command"])),
             "ego_future": torch.from_numpy(np.asarray(lab["ego_future"], np.float32)),
             "ego_future_mask": torch.from_numpy(np.asarray(lab["ego_future_mask"], bool)),
@@ -74,7 +80,7 @@ def make_collate(pad_id: int):
             ids[j, :n], attn[j, :n], ans[j, :n] = s["input_ids"], 1, s["answer_mask"]
         out = {"input_ids": ids, "attention_mask": attn, "answer_mask": ans}
         out["beam"] = {k: torch.stack([s["beam"][k] for s in samples]) for k in samples[0]["beam"]}
-        for k in ("command", "ego_future", "ego_future_mask", "tag", "index"):
+        for k in samples[0].keys() - {"beam", "input_ids", "answer_mask"}:  # command, ego_future, tag, ...
             out[k] = torch.stack([s[k] for s in samples])
         return out
 

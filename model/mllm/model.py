@@ -20,6 +20,7 @@ from torch import Tensor, nn
 
 from model.config import PlannerConfig
 from model.mllm.config import MLLMConfig
+from model.mllm.grounding import NUM_CLASSES, STATE_SCALE
 from model.mllm.lm import build_lm, lm_width
 from model.mllm.pointer import TagPointer
 from model.mllm.qformer import SceneAdapter
@@ -44,10 +45,14 @@ class MLLM(nn.Module):
         self.adapter = SceneAdapter(cfg, h)
         self.plan_token = nn.Parameter(torch.randn(h) * 0.02)
         self.plan_head = surrogate_head(h, cfg.modes * cfg.waypoints * 2)
-        self.pointer = None
+        self.pointer = self.grounding = None
         if cfg.tag_pointer:
             n = cfg.bev_tokens + cfg.agent_tokens
             self.pointer = TagPointer(n, cfg.token_dim, h, cfg.qformer_layers, cfg.qformer_heads)
+        if cfg.tag_grounding:  # training only: the tagged object's class logits, then its state
+            if self.pointer is None:
+                raise ValueError("tag grounding reads the tag pointer's token: it needs tag_pointer")
+            self.grounding = surrogate_head(h, NUM_CLASSES + len(STATE_SCALE))
 
     @torch.no_grad()
     def beam(self, images: Tensor, ego2img: Tensor, command: Tensor, prev_bev=None, has_prev=None) -> dict:
@@ -111,9 +116,17 @@ class MLLM(nn.Module):
         ``scene_embeds``); tag [B, 4] the question's object tag (``prefix``).
 
         Returns text_logits [B, T, V] (position t predicts input_ids[:, t]), ego_features [B, H]
-        (the penultimate hidden state at PLAN), trajectories [B, 3, 6, 2], trajectory [B, 6, 2].
+        (the penultimate hidden state at PLAN), trajectories [B, 3, 6, 2], trajectory [B, 6, 2];
+        with tag grounding also tag_cls_logits [B, NUM_CLASSES] and tag_state [B, 6] from the
+        pointer's token, and grounded [B] (1 where that token saw the scene: keep, or all).
         """
         prefix = self.prefix(beam, tag, keep)  # [B, P, H]
+        grounding = {}
+        if self.grounding is not None:
+            g = self.grounding(prefix[:, -1])  # [B, NUM_CLASSES + 6]: the pointer's token is last
+            grounded = prefix.new_ones(prefix.shape[0]) if keep is None else keep.to(prefix.dtype)
+            grounding = {"tag_cls_logits": g[:, :NUM_CLASSES], "tag_state": g[:, NUM_CLASSES:],
+                         "grounded": grounded}  # fmt: skip
         p, at_plan = prefix.shape[1], 1 + self.cfg.scene_tokens
         text = self.lm.get_input_embeddings()(input_ids)  # [B, T, H]
         mask = torch.cat([attention_mask.new_ones(attention_mask.shape[0], p), attention_mask], 1)
@@ -122,4 +135,5 @@ class MLLM(nn.Module):
         )
         ego_features = out.hidden_states[-2][:, at_plan]  # [B, H] at PLAN
         text_logits = out.logits[:, p - 1 : -1]  # [B, T, V]: shifted so position t predicts token t
-        return {"text_logits": text_logits, "ego_features": ego_features} | self.plan(ego_features, command)
+        out = {"text_logits": text_logits, "ego_features": ego_features} | self.plan(ego_features, command)
+        return out | grounding

@@ -11,7 +11,7 @@ from model.world.qa import REF_H, REF_W
 
 PAD, BOS, EOS = "<pad>", "<bos>", "<eos>"
 QUESTION, ANSWER = "Question: ", "\nAnswer:"  # the prompt around a question; the answer follows
-TAG = re.compile(r"<c\d+,(CAM_[A-Z_]+),(-?\d+(?:\.\d+)?),(-?\d+(?:\.\d+)?)>")
+TAG = re.compile(r"<c(\d+),(CAM_[A-Z_]+),(-?\d+(?:\.\d+)?),(-?\d+(?:\.\d+)?)>")
 TAG_FEATURES = 4  # camera index, u / width, v / height, present
 
 
@@ -27,7 +27,15 @@ def question_tag(question: str) -> list[float]:
     """The first tag of a question as [camera index, u / W, v / H, 1], or zeros when it has none
     (or names a camera the rig does not have)."""
     for m in TAG.finditer(question):
-        if m.group(1) in CAMERAS:
-            u, v = float(m.group(2)) / REF_W, float(m.group(3)) / REF_H
-            return [float(CAMERAS.index(m.group(1))), u, v, 1.0]
+        if m.group(2) in CAMERAS:
+            u, v = float(m.group(3)) / REF_W, float(m.group(4)) / REF_H
+            return [float(CAMERAS.index(m.group(2))), u, v, 1.0]
     return [0.0] * TAG_FEATURES
+
+
+def question_row(question: str) -> int:
+    """The agent row that ``question_tag``'s tag names (``<cK,...>`` is row K - 1), or -1."""
+    for m in TAG.finditer(question):
+        if m.group(2) in CAMERAS:
+            return int(m.group(1)) - 1
+    return -1
