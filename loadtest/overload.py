@@ -12,6 +12,12 @@ more load than it can take, measured against a dima-serve started here for each 
 4. drain: SIGTERM under load with one upload stalled mid-body: how soon /readyz answers 503, how
    the requests in flight end, and how long until the process exits.
 Camera JPEGs (1600x900) as a rig sends them. Writes DIR/overload.json.
+
+``--pin`` separates the server from its load, as a machine where the clients are elsewhere would:
+the server under test runs on the first usable core, and everything else (this process's plan
+clients, the flood's process, the control's second server) on the other cores. Then the flood's
+cost to /plan is what the server under test spends on it, not the flood client's own CPU. Give
+the server ``--threads 1`` with it: it has one core.
 """
 
 from __future__ import annotations
@@ -22,6 +28,7 @@ import multiprocessing
 import os
 import signal
 import socket
+import sys
 import threading
 import time
 from pathlib import Path
@@ -151,17 +158,22 @@ def v2_flood_request(url: str, batch: int) -> tuple[str, bytes, dict]:
     return binary_request(url, "tiny", batch, value, outputs=["trajectory"])
 
 
-def flood_process(url: str, clients: int, duration_s: float, out) -> None:
-    """``clients`` senders of batch-64 binary V2 requests, back to back (in a process of its own)."""
+def flood_process(url: str, clients: int, duration_s: float, out, cpus: set[int] | None = None) -> None:
+    """``clients`` senders of batch-64 binary V2 requests, back to back (in a process of its own,
+    on ``cpus`` if given)."""
+    if cpus is not None:
+        os.sched_setaffinity(0, cpus)
     req = v2_flood_request(url, 64)
     rows = asyncio.run(closed_loop(url, lambda i: req, clients, duration_s))
     out.put({"codes": summary(rows, duration_s)["codes"], "request_mb": len(req[1]) / 2**20})
 
 
-def plans_beside_flood(ctx, plan_url: str, flood_url: str, bodies: Bodies, clients: int, duration_s: float):
-    """/plan at one client on ``plan_url`` while the flood hits ``flood_url``: (plan rows, flood's)."""
+def plans_beside_flood(ctx, plan_url: str, flood_url: str, bodies: Bodies, clients: int, duration_s: float,
+                       cpus: set[int] | None = None):  # fmt: skip
+    """/plan at one client on ``plan_url`` while the flood hits ``flood_url`` from ``cpus``: (plan
+    rows, flood's)."""
     codes = ctx.Queue()
-    flood = ctx.Process(target=flood_process, args=(flood_url, clients, duration_s + 2, codes))
+    flood = ctx.Process(target=flood_process, args=(flood_url, clients, duration_s + 2, codes, cpus))
     flood.start()
     time.sleep(2)  # the flood under way (and its request built) before the plans start
     plans = asyncio.run(closed_loop(plan_url, plan_requests(bodies, "flood"), 1, duration_s))
@@ -225,12 +237,34 @@ def add_parser(sub) -> None:
     o.add_argument("--out", type=Path, default=Path("runs/overload"))
     o.add_argument("--parts", type=lambda t: set(t.split(",")), default={"overload", "flood", "drain"},
                    help="comma-separated: overload (with the capacity run), flood, drain")  # fmt: skip
+    o.add_argument("--pin", action="store_true",
+                   help="the server on the first usable core; clients and flood on the rest")  # fmt: skip
+
+
+def split_cores(pin: bool) -> tuple[set[int] | None, set[int] | None]:
+    """(the server's cores, everyone else's): the first usable core and the rest with ``pin``
+    (which needs two), else (None, None): unpinned."""
+    if not pin:
+        return None, None
+    usable = sorted(os.sched_getaffinity(0))
+    if len(usable) < 2:
+        raise ValueError(f"--pin needs two usable cores, this process has {len(usable)}")
+    return {usable[0]}, set(usable[1:])
 
 
 def main(args) -> int:
     bodies = Bodies(load_keyframes(camera_frames("val", 0)))
     result: dict = {"clients": args.clients, "flood": args.flood, "duration_s": args.duration}
-    proc, url = launch(args.model_dir, ["tiny"], args.threads)
+    try:
+        server_cpus, load_cpus = split_cores(args.pin)
+    except ValueError as err:
+        print(f"python -m loadtest overload: error: {err}", file=sys.stderr)
+        return 2
+    if args.pin:
+        result["pinned"] = {"server": sorted(server_cpus), "load": sorted(load_cpus)}
+        # this process's clients, and what it spawns, stay off the server's core
+        os.sched_setaffinity(0, load_cpus)
+    proc, url = launch(args.model_dir, ["tiny"], args.threads, cpus=server_cpus)
     try:
         d = args.duration
         warm = asyncio.run(closed_loop(url, plan_requests(bodies, "warm"), 2, 3.0))
@@ -250,12 +284,12 @@ def main(args) -> int:
             ctx = multiprocessing.get_context("spawn")
             with Rss(proc.pid) as rss:
                 base_mb = rss.now_mb()
-                plans, v2 = plans_beside_flood(ctx, url, url, bodies, args.flood, d)
+                plans, v2 = plans_beside_flood(ctx, url, url, bodies, args.flood, d, load_cpus)
             result["v2_flood"] = {"plan": summary(plans, d), "v2": v2["codes"], "rss_before_mb": base_mb,
                                   "rss_peak_mb": rss.peak_mb, "request_mb": v2["request_mb"]}  # fmt: skip
-            other, other_url = launch(args.model_dir, ["tiny"], args.threads)
+            other, other_url = launch(args.model_dir, ["tiny"], args.threads, cpus=load_cpus)
             try:
-                plans, v2 = plans_beside_flood(ctx, url, other_url, bodies, args.flood, d)
+                plans, v2 = plans_beside_flood(ctx, url, other_url, bodies, args.flood, d, load_cpus)
             finally:
                 other.terminate()
                 other.wait(30)
@@ -269,7 +303,9 @@ def main(args) -> int:
         proc.wait(30)
     if "drain" not in args.parts:
         return _write(args, result)
-    proc, url = launch(args.model_dir, ["tiny"], args.threads, extra=["--drain_grace_s", "5"])
+    proc, url = launch(
+        args.model_dir, ["tiny"], args.threads, extra=["--drain_grace_s", "5"], cpus=server_cpus
+    )
     try:
         result["drain"] = asyncio.run(drain(url, proc, bodies, 8)) | {"grace_s": 5}
         print(f"drain: {json.dumps(result['drain'])}", flush=True)

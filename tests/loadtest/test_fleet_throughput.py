@@ -1,13 +1,17 @@
 """``python -m loadtest fleet``: real replicas behind a real HAProxy, the same closed loop at one
 replica and at the fleet. Both runs answer every frame; the fleet's frames spread over every
 replica (their CPU says so); the ratio printed is the two runs' frames per second; bad input exits
-2 with why. Speed itself is the command's to print, never asserted here."""
+2 with why; a pinned replica's every thread stays on its one core. Speed itself is the command's
+to print, never asserted here."""
 
 import json
+import os
 import re
 from pathlib import Path
 
 from loadtest.__main__ import main
+from loadtest.fleet import replica_cores
+from loadtest.server import launch
 from tests.loadtest.conftest import FRAME_SIZE
 
 ARTIFACTS = Path(__file__).resolve().parents[2] / "artifacts"
@@ -48,3 +52,23 @@ def test_without_haproxy_it_says_what_to_install(monkeypatch, capsys):
     monkeypatch.setattr("loadtest.haproxy.find", lambda name: None)
     assert main(["fleet", "--model-dir", str(ARTIFACTS)]) == 2
     assert "apt-get install -y --no-install-recommends haproxy" in capsys.readouterr().err
+
+
+def test_pinned_replicas_get_one_core_each_round_robin():
+    usable = sorted(os.sched_getaffinity(0))
+    pinned = replica_cores(len(usable) + 1, pin=True)
+    assert [min(c) for c in pinned.values()] == [*usable, usable[0]]  # one apiece, then around again
+    assert all(len(c) == 1 for c in pinned.values())
+    assert replica_cores(2, pin=False) == {"r1": None, "r2": None}
+
+
+def test_a_pinned_replica_runs_every_thread_on_its_core():
+    core = max(os.sched_getaffinity(0))
+    proc, _ = launch(ARTIFACTS, ["tiny"], 2, extra=["--warmup_runs", "1"], cpus={core})
+    try:  # ready: its ONNX Runtime and decode threads are running
+        tasks = list(Path(f"/proc/{proc.pid}/task").iterdir())
+        allowed = {(t / "status").read_text().split("Cpus_allowed_list:")[1].split()[0] for t in tasks}
+        assert len(tasks) > 3 and allowed == {str(core)}, (len(tasks), allowed)
+    finally:
+        proc.terminate()
+        proc.wait(15)
