@@ -87,35 +87,46 @@ def plan_all(mllm, cache: BeamCache, labels: dict, batch_size: int = 64) -> np.n
     return pred
 
 
-def gains(records: dict[str, list[dict]], scenes: np.ndarray) -> dict:
+def closed_pairs(records: dict[str, list[dict]], pairs: list[tuple[int, dict]], scenes: np.ndarray) -> dict:
+    """Every closed-answer pair, one entry each in parallel lists: frame, scene, template,
+    category, and 1/0 correctness per method (``mllm``, ``blind``, ``majority``). Two reports
+    over the same frames line up pair by pair (``model.mllm.compare``)."""
+    see = records["mllm"]
+    ks = [k for k, r in enumerate(see) if closed_value(r["template"], r["answer"]) is not None]
+    out = {
+        "frame": [pairs[k][0] for k in ks],
+        "scene": [int(scenes[k]) for k in ks],
+        "template": [see[k]["template"] for k in ks],
+        "category": [see[k]["category"] for k in ks],
+    }
+    for m, rs in records.items():
+        right = (closed_value(rs[k]["template"], rs[k]["prediction"]) == closed_value(rs[k]["template"],
+                 rs[k]["answer"]) for k in ks)  # fmt: skip
+        out[m] = [int(r) for r in right]
+    return out
+
+
+def gains(closed: dict) -> dict:
     """The seeing MLLM's closed accuracy minus each baseline's, on the perception and prediction
     pairs, with 95% bootstrap intervals over scenes; and the same per template."""
-    see = records["mllm"]
-    closed = [k for k, r in enumerate(see) if closed_value(r["template"], r["answer"]) is not None]
-
-    def correct(rs: list[dict], ks: list[int]) -> np.ndarray:
-        t = [rs[k]["template"] for k in ks]
-        got = [closed_value(tk, rs[k]["prediction"]) for tk, k in zip(t, ks, strict=True)]
-        return np.array(
-            [g == closed_value(tk, rs[k]["answer"]) for g, tk, k in zip(got, t, ks, strict=True)], float
-        )
-
+    col = {k: np.asarray(v) for k, v in closed.items()}
     out: dict = {"scene_categories": {}, "templates": {}}
-    ks = [k for k in closed if see[k]["category"] in SCENE_CATEGORIES]
+    ks = np.isin(col["category"], SCENE_CATEGORIES)
     for base in ("blind", "majority"):
-        d = correct(see, ks) - correct(records[base], ks)
-        mean, lo, hi = scene_bootstrap(d, scenes[ks])
+        d = (col["mllm"] - col[base])[ks].astype(float)
+        mean, lo, hi = scene_bootstrap(d, col["scene"][ks])
         out["scene_categories"][base] = {
             "gain": 100 * mean,
             "low": 100 * lo,
             "high": 100 * hi,
-            "pairs": len(ks),
+            "pairs": int(ks.sum()),
         }
-    for t in sorted({see[k]["template"] for k in closed}):
-        kt = [k for k in closed if see[k]["template"] == t]
-        row = {"category": see[kt[0]]["category"], "pairs": len(kt), "mllm": 100 * correct(see, kt).mean()}
+    for t in sorted(set(closed["template"])):
+        kt = col["template"] == t
+        row = {"category": str(col["category"][kt][0]), "pairs": int(kt.sum()),
+               "mllm": 100 * col["mllm"][kt].mean()}  # fmt: skip
         for base in ("blind", "majority"):
-            row[base] = 100 * correct(records[base], kt).mean()
+            row[base] = 100 * col[base][kt].mean()
         out["templates"][t] = row
     return out
 
@@ -164,7 +175,8 @@ def main(argv: list[str] | None = None) -> int:
         m: [qa | {"prediction": pr} for (_, qa), pr in zip(pairs, ps, strict=True)] for m, ps in preds.items()
     }
     scores = {m: vqa_scores(rs) for m, rs in records.items()}
-    gain = gains(records, scenes)
+    closed = closed_pairs(records, pairs, scenes)
+    gain = gains(closed)
 
     labels = load_labels(reader)
     stage1 = cache.meta["version"].split("-")[0]
@@ -180,7 +192,7 @@ def main(argv: list[str] | None = None) -> int:
     print(text)
     report = {"model": mllm.cfg.name, "checkpoint": str(args.checkpoint), "step": state.get("step"),
               "encoder": cache.meta, "split": args.split, "pairs": len(pairs), "frames": len(frames),
-              "vqa": scores, "gain": gain, "plans": plans,
+              "vqa": scores, "gain": gain, "closed": closed, "plans": plans,
               "samples": {m: rs[:: max(1, len(rs) // 40)] for m, rs in records.items()}}  # fmt: skip
     if args.markdown:
         Path(args.markdown).write_text(text)

@@ -5,6 +5,7 @@ import json
 import pytest
 
 from model.ask import main as ask
+from model.evaluate_vqa import gains
 from model.evaluate_vqa import main as evaluate_vqa
 from model.mllm.bench import main as bench
 from model.mllm.checkpoint import load_mllm
@@ -44,6 +45,9 @@ def test_evaluate_vqa_reports_every_method_and_the_plans(shipped, mllm_world, en
     report = json.loads(out.read_text())
     assert set(report["vqa"]) == {"mllm", "blind", "majority"}
     assert set(report["gain"]["scene_categories"]) == {"blind", "majority"}
+    closed = report["closed"]  # one entry per closed pair, in parallel lists, that the gains come from
+    assert len({len(v) for v in closed.values()}) == 1 and set(closed["mllm"]) <= {0, 1}
+    assert gains(closed) == report["gain"]
     rows = report["plans"]["train"]["standard"]
     assert {"constant velocity", "tiny (stage 1)", "mllm_tiny LLM head"} <= set(rows)
 
