@@ -18,6 +18,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.routing import compile_path
 
 from service.deps import key_error
+from service.discard import LARGE, Discard
 from service.gate import at_the_door
 from service.openapi import name_models
 from service.routers import ask, chat, health, models, plan, v2
@@ -112,7 +113,8 @@ class RequestMetrics:
             model = named.get("model", "")
             model = model if model == "" or model in self.state.models or model == self._mllm() else OTHER
             labels = (path, model, closed(named.get("mode", ""), MODES), str(code))
-            metrics.request.labels(*labels).observe(time.perf_counter() - t0)
+            # a refusal whose body is then drained slowly was answered when its bytes went out
+            metrics.request.labels(*labels).observe(named.get("answered_at", time.perf_counter()) - t0)
 
 
 class ServedBy:
@@ -150,6 +152,7 @@ class Intake:
         self.uploading = 0  # bodies being received now (the event loop's own counters: no lock)
         self.held: dict[str, int] = {}  # bytes of bodies in flight, by endpoint (declared lengths)
         self.max_held = int(state.settings.max_held_mb * 2**20)
+        self.discard = Discard(state.settings.discard_mb_s)  # refused large bodies, taken at this rate
 
     async def __call__(self, scope, receive, send):
         if scope["type"] != "http":
@@ -159,12 +162,12 @@ class Intake:
         if key is not None and scope["path"] not in _OPEN and not scope["path"].startswith(_OPEN_PREFIXES):
             err = key_error(headers.get(b"authorization", b"").decode("latin-1"), key.get_secret_value())
             if err is not None:
-                return await self._answer(scope, send, err)
+                return await self._answer(scope, send, err, receive)
         if scope["method"] not in ("POST", "PUT", "PATCH"):
             return await self.app(scope, receive, send)
         if self.state.draining:
-            return await self._answer(scope, send, ApiError(503, "draining", "the service is shutting down",
-                                                            {"Retry-After": "1"}))  # fmt: skip
+            draining = ApiError(503, "draining", "the service is shutting down", {"Retry-After": "1"})
+            return await self._answer(scope, send, draining, receive)
         template = self.endpoints.of(scope)
         declared = headers.get(b"content-length", b"")
         size = min(int(declared) if declared.isdigit() and len(declared) < 16 else self.limit, self.limit)
@@ -172,10 +175,10 @@ class Intake:
         if held + size > self.max_held:
             busy = ApiError(503, "busy", f"{held / 2**20:.0f} MiB of {template} bodies held; retry shortly",
                             {"Retry-After": "1"})  # fmt: skip
-            return await self._answer(scope, send, busy)
+            return await self._answer(scope, send, busy, receive)
         refusal, release = at_the_door(self.state, template, scope, headers)
         if refusal is not None:
-            return await self._answer(scope, send, refusal)
+            return await self._answer(scope, send, refusal, receive)
         self.state.active += 1
         self.held[template] = held + size
         # in, ready, before any drain: answered even if one starts while its body arrives
@@ -192,7 +195,7 @@ class Intake:
             busy = ApiError(
                 503, "busy", f"{self.uploading} uploads in progress; retry shortly", {"Retry-After": "1"}
             )
-            return await self._answer(scope, send, busy)
+            return await self._answer(scope, send, busy, receive)
         self.uploading += 1
         try:  # counted while the body arrives, not while it is planned
             body = await self._read(scope, receive, send, headers)
@@ -211,13 +214,29 @@ class Intake:
 
         await self.app(scope, replay, send)
 
-    async def _answer(self, scope, send, err: ApiError) -> None:
-        await error_response(self.state, scope, self.endpoints, err)(scope, None, send)
+    async def _answer(self, scope, send, err: ApiError, unread=None) -> None:
+        """Answer ``err``; with ``unread`` (the request's receive, its body not yet taken) and a
+        large body, the answer goes out whole at once and the body is then taken at the discard
+        budget's rate (``service.discard``) before the response is closed."""
+        response = error_response(self.state, scope, self.endpoints, err)
+        declared = dict(scope.get("headers") or []).get(b"content-length", b"")
+        if unread is None or not (declared.isdigit() and len(declared) < 16 and int(declared) > LARGE):
+            return await response(scope, None, send)
+
+        async def send_held(message):  # the bytes go out now; the response ends after the drain
+            if message["type"] == "http.response.body" and not message.get("more_body", False):
+                message = message | {"more_body": True}
+            await send(message)
+
+        await response(scope, None, send_held)
+        scope.setdefault("state", {})["answered_at"] = time.perf_counter()  # what its clients waited
+        await self.discard.drain(unread)
+        await send({"type": "http.response.body", "body": b"", "more_body": False})
 
     async def _read(self, scope, receive, send, headers: dict) -> bytes | None:
         declared = headers.get(b"content-length")
         if declared is not None and declared.isdigit() and int(declared) > self.limit:
-            return await self._refuse(scope, send)
+            return await self._refuse(scope, send, receive)
         chunks, size, more = [], 0, True
         while more:
             message = await receive()
@@ -227,12 +246,12 @@ class Intake:
             size += len(chunks[-1])
             more = message.get("more_body", False)
             if size > self.limit:
-                return await self._refuse(scope, send)
+                return await self._refuse(scope, send, receive)
         return b"".join(chunks)
 
-    async def _refuse(self, scope, send) -> None:
+    async def _refuse(self, scope, send, unread) -> None:
         mb = self.limit / 2**20
-        await self._answer(scope, send, ApiError(413, "too_large", f"body over {mb:.3g} MiB"))
+        await self._answer(scope, send, ApiError(413, "too_large", f"body over {mb:.3g} MiB"), unread)
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:

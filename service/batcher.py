@@ -4,7 +4,10 @@ A job is a feed of graph inputs with N rows (one row a frame): a /plan frame is 
 V2 request as many as its batch. A batch takes up to ``max_batch`` rows, one row per waiting job
 in turn (round robin), so a large job is served in slices across batches. Bulk jobs (V2 batches)
 yield to the others: a batch holds bulk rows only when no /plan frame waits, and at most half of
-``max_batch`` of them, so a /plan frame waits for at most one small bulk slice in flight. The
+``max_batch`` of them; while a /plan frame is on its way (``planning()``: admitted and decoding,
+say) only one, so a /plan frame waits for at most one bulk row in flight. (With the server on a
+core of its own, half of ``max_batch`` beside a flood of batch-64 V2 requests left /plan 47% of
+its throughput alone, one row 65%: ``loadtest overload --pin``, docs/service.md.) The
 first job of a batch waits at most ``max_delay_s`` for company; with 0, the default, a batch
 takes what is queued: an idle service adds no wait, and under load the jobs that arrived while
 the previous batch ran make the next.
@@ -72,10 +75,12 @@ class MicroBatcher:
         max_batch: int = 8,
         max_delay_s: float = 0.0,
         on_batch: Callable[[int, float], None] | None = None,
+        planning: Callable[[], bool] = lambda: False,
     ):
         """``run(feed) -> outputs`` (every output, rows in the feed's order) is called in
-        ``executor``; ``on_batch(rows, seconds)`` is told about every batch run."""
-        self.run, self.executor = run, executor
+        ``executor``; ``on_batch(rows, seconds)`` is told about every batch run; ``planning()``
+        says whether a /plan frame is on its way (then bulk rows go one a batch)."""
+        self.run, self.executor, self.planning = run, executor, planning
         self.max_batch, self.max_delay_s = max_batch, max_delay_s
         self.on_batch = on_batch
         self._jobs: deque[_Job] = deque()  # waiting, in round-robin order
@@ -119,7 +124,7 @@ class MicroBatcher:
                     j.future.set_exception(DeadlineExceeded())
         urgent = [j for j in self._jobs if not j.bulk]
         pool = urgent or list(self._jobs)
-        budget = self.max_batch if urgent else max(1, self.max_batch // 2)
+        budget = self.max_batch if urgent else 1 if self.planning() else max(1, self.max_batch // 2)
         counts: dict[_Job, int] = {}
         while budget and any(j.rows - j.taken - counts.get(j, 0) for j in pool):
             for j in pool:

@@ -55,6 +55,10 @@ class Settings(BaseSettings):
         256.0, gt=0, description="request bodies held at once by requests in flight; beyond, 503 busy"
     )
     max_uploads: int = Field(32, ge=1, le=10_000, description="request bodies received at once; more get 503")
+    discard_mb_s: float = Field(
+        64.0, gt=0, description="refused bodies over 4 MiB are answered at once, then read no faster than "
+        "this in all, so a flood of large refused uploads cannot keep the event loop busy (service.discard)"
+    )  # fmt: skip
     api_key: SecretStr | None = Field(None, description="bearer key for all but health, metrics")
     max_streams: int = Field(1024, ge=0, description="stream states kept (LRU)")
     stream_ttl_s: float = Field(30.0, gt=0, description="a stream silent this long is forgotten")

@@ -92,8 +92,10 @@ class AppState:
             dual_s = None if model.dual is None else await self._warm(loop, model, dual=True)
             self.admission[name] = Admission(s.queue_size, frame_s, decode_threads=s.decode_threads,
                                              bulk_slice=max(1, s.max_batch // 2), dual_s=dual_s)  # fmt: skip
+            admission = self.admission[name]
             batcher = MicroBatcher(model.run_feed, self.inference, s.max_batch, s.max_batch_delay_ms / 1e3,
-                                   on_batch=self._batch_observer(name))  # fmt: skip
+                                   on_batch=self._batch_observer(name),
+                                   planning=lambda a=admission: a.in_system > 0)  # fmt: skip
             batcher.start()
             self.batchers[name] = batcher
             if model.dual is not None:  # its own queue: a dual batch runs the other graph

@@ -142,3 +142,18 @@ def test_plan_rows_go_before_bulk_rows_and_bulk_comes_in_small_slices():
     assert calls[0] == [100.0, 101.0, 102.0, 103.0]  # a bulk slice is half a batch
     assert sorted(calls[1]) == [0.0, 1.0, 2.0]  # the plans, together, before any more bulk rows
     assert all(len(c) <= 4 for c in calls[2:]) and sum(len(c) for c in calls) == 27
+
+
+@pytest.mark.parametrize("planning", [False, True])
+def test_bulk_rows_go_one_a_batch_while_a_plan_frame_is_on_its_way(planning):
+    calls = []
+
+    async def main():
+        b = MicroBatcher(times_ten(calls), ThreadPoolExecutor(1), max_batch=8, planning=lambda: planning)
+        b.start()
+        out, _ = await b.submit(feed(range(6)), timeout_s=5, bulk=True)
+        await b.stop()
+        return out["out"].tolist()
+
+    assert _run(main()) == [0.0, 10.0, 20.0, 30.0, 40.0, 50.0]  # in order, whatever the slices
+    assert [len(c) for c in calls] == ([1] * 6 if planning else [4, 2])

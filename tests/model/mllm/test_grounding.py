@@ -77,23 +77,27 @@ def test_losses_vanish_for_a_perfect_prediction_and_grow_with_the_error():
     assert blind["tag_cls_ce"] == 0 and blind["tag_state_l1"] == 0
 
 
-def test_the_head_reads_the_pointer_and_its_losses_reach_only_the_pointer(tok):  # noqa: F811
+def test_the_head_reads_the_lm_at_the_pointer_and_the_question_does_not_reach_it(tok):  # noqa: F811
     torch.manual_seed(0)
     m = MLLM(replace(small(len(tok)), tag_grounding=True), PLANNER, tok.pad_token_id, tok.bos_token_id,
              tok.eos_token_id)  # fmt: skip
     ids = torch.tensor([tok.encode("Is object 3 a car?", add_special_tokens=False)] * 2)
     tags = question_tags(["<c1,CAM_FRONT,800.0,450.0>", "<c1,CAM_BACK,100.0,100.0>"])
-    out = m(beam(2), ids, torch.ones_like(ids), torch.tensor([0, 2]), tag=tags)
+    x, cmd = beam(2), torch.tensor([0, 2])
+    out = m(x, ids, torch.ones_like(ids), cmd, tag=tags)
     assert out["tag_cls_logits"].shape == (2, NUM_CLASSES) and out["tag_state"].shape == (2, 6)
     assert not torch.allclose(out["tag_state"][0], out["tag_state"][1])  # it follows the tag
+    other = torch.tensor([tok.encode("Is object 9 far?", add_special_tokens=False)] * 2)
+    with torch.no_grad():  # causal: the text after the pointer does not reach its position
+        again = m(x, other, torch.ones_like(other), cmd, tag=tags)
+    torch.testing.assert_close(again["tag_state"], out["tag_state"].detach())
     batch = {"tag_cls": torch.tensor([0, PEDESTRIAN]), "tag_state": torch.zeros(2, 6),
              "tag_state_mask": torch.ones(2, 6)}  # fmt: skip
     losses = MLLMCriterion.grounding(out, batch)
     (losses["tag_cls_ce"] + losses["tag_state_l1"]).backward()
-    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in m.pointer.parameters())
-    untouched = lambda p: p.grad is None or not p.grad.any()  # noqa: E731 (zeros: in the graph, not pulled)
-    assert all(map(untouched, m.lm.parameters()))  # the answers' path is not pulled by it
-    assert all(map(untouched, m.adapter.parameters()))
+    for part in (m.pointer, m.lm, m.adapter):  # the target reaches the LM and what feeds it
+        assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in part.parameters()), part
+    assert all(p.grad is None or not p.grad.any() for p in m.plan_head.parameters())
 
 
 def test_cli_trains_the_head_and_the_checkpoint_rebuilds_it(mllm_world, encoder_ckpt, tmp_path):
