@@ -1,13 +1,15 @@
-"""Tag grounding: the tagged object's class, place and motion, as supervised targets for the tag
-pointer's token (an auxiliary loss, off unless ``--tag-grounding``).
+"""Tag grounding: the tagged object's class, place and motion, as supervised targets for the LM's
+state at the tag pointer's token (an auxiliary loss, off unless ``--tag-grounding``).
 
-Trained through the answers alone, the pointer learns slowly what an attention probe of the same
+Trained through the answers alone, the MLLM learns slowly what an attention probe of the same
 encoder tokens learns from labels: the class of a tagged object gained +10.8 points over the blind
 MLLM, where such a probe gained +28 (docs/mllm.md). So, as DiMA's surrogate tasks give its MLLM
-dense targets beside the text, a small head reads the pointer's token and predicts the object the
-tag names (``<cK,...>`` is agent row K - 1 of the frame's labels): its class and its state below.
-The head is used in training only; answering never runs it. A departure from DESIGN §4, which has
-no such head.
+dense targets beside the text, a head of 3 Linear layers reads the LM's penultimate hidden state
+at the pointer's token (where every answer token can attend) and predicts the object the tag names
+(``<cK,...>`` is agent row K - 1 of the frame's labels): its class and its state below. The head is
+used in training only; answering never runs it. A first version read the pointer's token itself,
+before the LM: the pointer then named the class (cross-entropy about 0.25) but the answers did
+not gain (docs/mllm.md), so the target now reaches into the LM.
 """
 
 from __future__ import annotations

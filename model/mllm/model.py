@@ -118,22 +118,26 @@ class MLLM(nn.Module):
         Returns text_logits [B, T, V] (position t predicts input_ids[:, t]), ego_features [B, H]
         (the penultimate hidden state at PLAN), trajectories [B, 3, 6, 2], trajectory [B, 6, 2];
         with tag grounding also tag_cls_logits [B, NUM_CLASSES] and tag_state [B, 6] from the
-        pointer's token, and grounded [B] (1 where that token saw the scene: keep, or all).
+        penultimate hidden state at the pointer's token, and grounded [B] (1 where the scene was
+        seen: keep, or all).
         """
         prefix = self.prefix(beam, tag, keep)  # [B, P, H]
-        grounding = {}
-        if self.grounding is not None:
-            g = self.grounding(prefix[:, -1])  # [B, NUM_CLASSES + 6]: the pointer's token is last
-            grounded = prefix.new_ones(prefix.shape[0]) if keep is None else keep.to(prefix.dtype)
-            grounding = {"tag_cls_logits": g[:, :NUM_CLASSES], "tag_state": g[:, NUM_CLASSES:],
-                         "grounded": grounded}  # fmt: skip
         p, at_plan = prefix.shape[1], 1 + self.cfg.scene_tokens
         text = self.lm.get_input_embeddings()(input_ids)  # [B, T, H]
         mask = torch.cat([attention_mask.new_ones(attention_mask.shape[0], p), attention_mask], 1)
-        out = self.lm(
+        lm = self.lm(
             inputs_embeds=torch.cat([prefix, text], 1), attention_mask=mask, output_hidden_states=True
         )
-        ego_features = out.hidden_states[-2][:, at_plan]  # [B, H] at PLAN
-        text_logits = out.logits[:, p - 1 : -1]  # [B, T, V]: shifted so position t predicts token t
+        hidden = lm.hidden_states[-2]  # [B, P + T, H], penultimate
+        ego_features = hidden[:, at_plan]  # [B, H] at PLAN
+        text_logits = lm.logits[:, p - 1 : -1]  # [B, T, V]: shifted so position t predicts token t
         out = {"text_logits": text_logits, "ego_features": ego_features} | self.plan(ego_features, command)
-        return out | grounding
+        if self.grounding is not None:  # the pointer's token is the prefix's last
+            g = self.grounding(hidden[:, p - 1])  # [B, NUM_CLASSES + 6]
+            grounded = prefix.new_ones(prefix.shape[0]) if keep is None else keep.to(prefix.dtype)
+            out |= {
+                "tag_cls_logits": g[:, :NUM_CLASSES],
+                "tag_state": g[:, NUM_CLASSES:],
+                "grounded": grounded,
+            }
+        return out
