@@ -154,6 +154,8 @@ def parity(mllm: MLLM, tokenizer, folder: Path, scenes: int = 2, max_new_tokens:
 def export_mllm(checkpoint: Path, model_dir: Path) -> dict:
     """Export, check, and only then move the folder into ``model_dir``; returns the parity figures."""
     mllm, tokenizer, state = load_mllm(checkpoint)
+    if mllm.cfg.question_queries:  # pointer.onnx takes the tag alone; the service would need the question too
+        raise ValueError("an MLLM with question queries (model/mllm/pointer.py) is not exported yet")
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / FOLDER
         gen = export_graphs(mllm, tokenizer, out)

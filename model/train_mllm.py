@@ -51,6 +51,9 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--tag-grounding", action="store_true",
                    help="also train the tag pointer to name the tagged object's class, place and motion "
                         "(model/mllm/grounding.py; a fresh head, training only)")  # fmt: skip
+    p.add_argument("--question-queries", type=int, default=0, metavar="K",
+                   help="K more tag-pointer queries steered by the question "
+                        "(model/mllm/pointer.py)")  # fmt: skip
     p.add_argument("--lm-hidden", type=int, default=LMConfig.hidden)
     p.add_argument("--lm-layers", type=int, default=LMConfig.layers)
     p.add_argument("--lm-heads", type=int, default=LMConfig.heads)
@@ -78,14 +81,14 @@ def setup(args, out_dir: Path, reader: WorldReader):
         model, tokenizer, state = load_mllm(ckpt)
         return model, tokenizer, state
     if args.init_mllm:
-        return *warm_start(args.init_mllm, not args.no_tag_pointer, grounding=args.tag_grounding), None
+        return *warm_start(args.init_mllm, reading(args)), None
     from model.checkpoint import config_from
 
     planner_state = torch.load(args.init_from, map_location="cpu", weights_only=False)
     planner_cfg = config_from(planner_state)
     if args.init_lm:
         encoder = (planner_cfg, planner_state["model"])
-        return *warm_start(args.init_lm, not args.no_tag_pointer, encoder, args.tag_grounding), None
+        return *warm_start(args.init_lm, reading(args), encoder), None
     if args.lm:
         tokenizer = load_tokenizer(args.lm)
     else:
@@ -94,8 +97,7 @@ def setup(args, out_dir: Path, reader: WorldReader):
         tokenizer.save_pretrained(out_dir / "tokenizer")
     lm = LMConfig(hidden=args.lm_hidden, layers=args.lm_layers, heads=args.lm_heads, ffn=args.lm_ffn,
                   vocab_size=len(tokenizer), pretrained=str(args.lm) if args.lm else None)  # fmt: skip
-    cfg = replace(over_encoder(MLLMConfig(lm=lm), planner_cfg), tag_pointer=not args.no_tag_pointer,
-                  tag_grounding=args.tag_grounding)  # fmt: skip
+    cfg = replace(over_encoder(MLLMConfig(lm=lm), planner_cfg), **reading(args))
     model = build_mllm(cfg, planner_cfg, tokenizer)
     model.planner.load_state_dict(planner_state["model"])
     return model, tokenizer, None
@@ -117,15 +119,20 @@ def over_encoder(cfg: MLLMConfig, planner_cfg: PlannerConfig) -> MLLMConfig:
 LANGUAGE_SIDE = ("lm.", "plan_token", "plan_head.", "adapter.kind.")
 
 
-def warm_start(
-    path: str, tag_pointer: bool, encoder: tuple[PlannerConfig, dict] | None = None, grounding: bool = False
-):
-    """(model, tokenizer): the MLLM at ``path``, its weights, tokenizer and scene encoder, with a
-    freshly initialised tag pointer (and tag grounding head) added if asked for. With ``encoder``
+def reading(args) -> dict:
+    """The ``MLLMConfig`` fields the command line sets on how the MLLM reads a question's scene."""
+    return {"tag_pointer": not args.no_tag_pointer, "tag_grounding": args.tag_grounding,
+            "question_queries": args.question_queries}  # fmt: skip
+
+
+def warm_start(path: str, parts: dict, encoder: tuple[PlannerConfig, dict] | None = None):
+    """(model, tokenizer): the MLLM at ``path``, its weights, tokenizer and scene encoder, with
+    ``parts`` (fields of ``reading``) replacing its config's, the tag pointer and
+    tag grounding head they add freshly initialised. With ``encoder``
     (another encoder's config and weights) only its language side (``LANGUAGE_SIDE``) is kept, and
     the Q-formers that read the encoder's tokens start fresh too."""
     _, tokenizer, state = load_mllm(path)
-    cfg = replace(MLLMConfig.from_dict(state["config"]), tag_pointer=tag_pointer, tag_grounding=grounding)
+    cfg = replace(MLLMConfig.from_dict(state["config"]), **parts)
     planner_cfg = PlannerConfig.from_dict(state["planner_config"])
     weights, fresh = state["model"], ("pointer.", "grounding.")  # what may be missing: it starts fresh
     if encoder is not None:
@@ -203,7 +210,7 @@ def main(argv: list[str] | None = None) -> int:
             b = batch["input_ids"].shape[0]
             keep = (torch.rand(b, generator=gen) >= model.cfg.scene_drop).float().to(args.device)
             out = ddp(batch["beam"], batch["input_ids"], batch["attention_mask"], batch["command"], keep,
-                      batch["tag"])  # fmt: skip
+                      batch["tag"], batch["answer_mask"])  # fmt: skip
             losses = crit(out, batch)
             loss = crit.total(losses)
             opt.zero_grad(set_to_none=True)

@@ -56,13 +56,14 @@ class MLLMConfig:
     scene_drop: float = 0.1  # training: chance the scene tokens are zeroed, so "blind" is a trained prior
     tag_pointer: bool = True  # one more scene token, read where the question's tag points (pointer.py)
     tag_grounding: bool = False  # a training-only head on the pointer's token (grounding.py)
+    question_queries: int = 0  # pointer queries steered by the question itself (pointer.py)
     lm: LMConfig = field(default_factory=LMConfig)
     weights: MLLMLossWeights = field(default_factory=MLLMLossWeights)
 
     @property
     def scene_len(self) -> int:
-        """Positions before the text: BOS, the scene tokens, PLAN, and the tag pointer's token."""
-        return 2 + self.scene_tokens + int(self.tag_pointer)
+        """Positions before the text: BOS, the scene tokens, PLAN, and the tag pointer's tokens."""
+        return 2 + self.scene_tokens + (1 + self.question_queries) * int(self.tag_pointer)
 
     @property
     def scene_tokens(self) -> int:

@@ -47,7 +47,9 @@ def generate(
     gen = torch.Generator().manual_seed(s.seed) if s.seed is not None else None
     prompt = torch.tensor([tokenizer.encode(prompt_text(question), add_special_tokens=False)])
     emb = mllm.lm.get_input_embeddings()
-    seq = torch.cat([mllm.prefix(beam, question_tags([question]), keep), emb(prompt)], 1)  # [1, P + T, H]
+    text = emb(prompt)  # [1, T, H]
+    pre = mllm.prefix(beam, question_tags([question]), keep, mllm.question_vector(text))
+    seq = torch.cat([pre, text], 1)  # [1, P + T, H]
     out = mllm.lm(inputs_embeds=seq, use_cache=use_cache)
     cache = out.cache if use_cache else None
     tokens: list[int] = []
@@ -100,7 +102,9 @@ def greedy_batch(
     ``tags`` [B, 4] the questions' object tags (``pointer.question_tags``)."""
     mllm.eval()
     emb = mllm.lm.get_input_embeddings()
-    out = mllm.lm(inputs_embeds=torch.cat([mllm.prefix(beam, tags, keep), emb(prompts)], 1), use_cache=True)
+    text = emb(prompts)  # [B, T, H]
+    pre = mllm.prefix(beam, tags, keep, mllm.question_vector(text))
+    out = mllm.lm(inputs_embeds=torch.cat([pre, text], 1), use_cache=True)
     b = prompts.shape[0]
     tokens = torch.zeros((b, 0), dtype=torch.long)
     done = torch.zeros(b, dtype=torch.bool)

@@ -1,7 +1,7 @@
 """The MLLM, top to bottom (DESIGN §4):
 
     BEAM tokens (bev, agent, map, ego) --Q-formers--> scene tokens [B, 33, H]
-    the question's object tag + BEV and agent tokens --tag pointer--> one token [B, 1, H]
+    the question's object tag (and the question) + BEV and agent tokens --tag pointer--> [B, 1 + K, H]
     [BOS; scene tokens; PLAN; pointer; prompt + answer tokens] --causal LM (inputs_embeds)--> hidden states
     final hidden states --LM head--> next-token logits (VQA)
     penultimate hidden state at PLAN --3 Linear + ReLU--> 3 commands x 6 waypoints (LLM ego planning)
@@ -48,7 +48,10 @@ class MLLM(nn.Module):
         self.pointer = self.grounding = None
         if cfg.tag_pointer:
             n = cfg.bev_tokens + cfg.agent_tokens
-            self.pointer = TagPointer(n, cfg.token_dim, h, cfg.qformer_layers, cfg.qformer_heads)
+            self.pointer = TagPointer(n, cfg.token_dim, h, cfg.qformer_layers, cfg.qformer_heads,
+                                      question_queries=cfg.question_queries)  # fmt: skip
+        elif cfg.question_queries:
+            raise ValueError("question queries are the tag pointer's: they need tag_pointer")
         if cfg.tag_grounding:  # training only: the tagged object's class logits, then its state
             if self.pointer is None:
                 raise ValueError("tag grounding reads the tag pointer's token: it needs tag_pointer")
@@ -73,17 +76,29 @@ class MLLM(nn.Module):
         plan = self.plan_token.view(1, 1, -1).expand(b, -1, -1).to(scene.dtype)
         return torch.cat([bos, scene, plan], 1)
 
-    def prefix(self, beam: dict[str, Tensor], tag: Tensor | None = None, keep: Tensor | None = None
-               ) -> Tensor:  # fmt: skip
+    def question_vector(self, prompt: Tensor, mask: Tensor | None = None) -> Tensor:
+        """The question as the pointer's question queries read it: the mean of its prompt's LM input
+        embeddings, prompt [B, T, H] over mask [B, T] (1 on the prompt's tokens; None: all) -> [B, H]."""
+        if mask is None:
+            return prompt.mean(1)
+        m = mask.to(prompt.dtype).unsqueeze(-1)  # [B, T, 1]
+        return (prompt * m).sum(1) / m.sum(1).clamp(min=1.0)
+
+    def prefix(
+        self, beam: dict[str, Tensor], tag: Tensor | None = None, keep: Tensor | None = None,
+        question: Tensor | None = None,
+    ) -> Tensor:  # fmt: skip
         """Everything before the text [B, scene_len, H]: ``scene_embeds`` and, with a tag pointer,
-        its token for ``tag`` [B, 4] (``pointer.question_tags``; None: no question has a tag)."""
+        its tokens for ``tag`` [B, 4] (``pointer.question_tags``; None: no question has a tag) and
+        ``question`` [B, H] (``question_vector``; read only with question queries)."""
         pre = self.scene_embeds(beam, keep)
         if self.pointer is None:
             return pre
         b = pre.shape[0]
         if tag is None:
             tag = pre.new_zeros(b, 4)
-        tok = self.pointer(tag.to(pre.dtype), torch.cat([beam["bev"], beam["agent"]], 1))  # [B, 1, H]
+        memory = torch.cat([beam["bev"], beam["agent"]], 1)
+        tok = self.pointer(tag.to(pre.dtype), memory, question)  # [B, 1 + K, H]
         if keep is not None:  # blind: the pointer reads the scene too
             tok = tok * keep.view(-1, 1, 1).to(tok.dtype)
         return torch.cat([pre, tok], 1)
@@ -110,10 +125,12 @@ class MLLM(nn.Module):
         command: Tensor,
         keep: Tensor | None = None,
         tag: Tensor | None = None,
+        answer_mask: Tensor | None = None,
     ) -> dict[str, Tensor]:
         """beam: the BEAM tokens (``beam``'s keys); input_ids / attention_mask [B, T] the text
         after the prefix (prompt then answer, right-padded); command int64 [B]; keep [B] (see
-        ``scene_embeds``); tag [B, 4] the question's object tag (``prefix``).
+        ``scene_embeds``); tag [B, 4] the question's object tag (``prefix``); answer_mask [B, T] 1 on
+        the answer's tokens (needed with question queries: the rest of the text is the question).
 
         Returns text_logits [B, T, V] (position t predicts input_ids[:, t]), ego_features [B, H]
         (the penultimate hidden state at PLAN), trajectories [B, 3, 6, 2], trajectory [B, 6, 2];
@@ -121,9 +138,14 @@ class MLLM(nn.Module):
         penultimate hidden state at the pointer's token, and grounded [B] (1 where the scene was
         seen: keep, or all).
         """
-        prefix = self.prefix(beam, tag, keep)  # [B, P, H]
-        p, at_plan = prefix.shape[1], 1 + self.cfg.scene_tokens
         text = self.lm.get_input_embeddings()(input_ids)  # [B, T, H]
+        question = None
+        if self.cfg.question_queries:
+            if answer_mask is None:
+                raise ValueError("question queries read the question: pass answer_mask")
+            question = self.question_vector(text, attention_mask * (1 - answer_mask))  # [B, H]
+        prefix = self.prefix(beam, tag, keep, question)  # [B, P, H]
+        p, at_plan = prefix.shape[1], 1 + self.cfg.scene_tokens
         mask = torch.cat([attention_mask.new_ones(attention_mask.shape[0], p), attention_mask], 1)
         lm = self.lm(
             inputs_embeds=torch.cat([prefix, text], 1), attention_mask=mask, output_hidden_states=True
@@ -132,8 +154,8 @@ class MLLM(nn.Module):
         ego_features = hidden[:, at_plan]  # [B, H] at PLAN
         text_logits = lm.logits[:, p - 1 : -1]  # [B, T, V]: shifted so position t predicts token t
         out = {"text_logits": text_logits, "ego_features": ego_features} | self.plan(ego_features, command)
-        if self.grounding is not None:  # the pointer's token is the prefix's last
-            g = self.grounding(hidden[:, p - 1])  # [B, NUM_CLASSES + 6]
+        if self.grounding is not None:  # the tag's token comes right after PLAN
+            g = self.grounding(hidden[:, at_plan + 1])  # [B, NUM_CLASSES + 6]
             grounded = prefix.new_ones(prefix.shape[0]) if keep is None else keep.to(prefix.dtype)
             out |= {
                 "tag_cls_logits": g[:, :NUM_CLASSES],

@@ -80,7 +80,7 @@ def test_warm_start_keeps_every_weight_and_adds_the_pointer(tok, tmp_path, tag_p
     m = MLLM(replace(small(len(tok)), tag_pointer=False), PLANNER, tok.pad_token_id, tok.bos_token_id,
              tok.eos_token_id)  # fmt: skip
     save_mllm(tmp_path / "old.pt", m, tok)
-    warm, _ = warm_start(str(tmp_path / "old.pt"), tag_pointer)
+    warm, _ = warm_start(str(tmp_path / "old.pt"), {"tag_pointer": tag_pointer})
     assert (warm.pointer is not None) == tag_pointer
     old = m.state_dict()
     for k, v in warm.state_dict().items():
