@@ -26,6 +26,8 @@ from model.planner import per_command
 class DiMA(nn.Module):
     def __init__(self, cfg: DiMAConfig, mllm: MLLM):
         super().__init__()
+        if mllm.cfg.question_queries:  # ``read`` passes no question vector: they would read none
+            raise ValueError("DiMA reads the MLLM's prefix without the question: no question queries")
         self.cfg, self.mllm = cfg, mllm
         self.planner = mllm.planner.requires_grad_(True)  # the MLLM's tokenizer, trained from here on
         p, m = self.planner.cfg, mllm.cfg
