@@ -5,7 +5,9 @@ its batch) before decoding or parsing tensors. A model holds at most ``capacity`
 lane in the system (decoding, queued or running): /plan frames, and bulk frames (V2 batches, which
 the batcher serves only when no /plan frame waits). It takes a request only when the work ahead
 of it, at the model's measured cost per frame, leaves it time to finish within its deadline: for
-a /plan frame the /plan frames already in and one bulk slice; for bulk rows everything. Otherwise
+a /plan frame the /plan frames already in and one bulk slice; for bulk rows everything, at the
+slower of the frames' cost and the rate bulk rows were last seen to drain (behind /plan's frames
+they go one a batch, so a batch-64 request can take many times its own inference). Otherwise
 it is refused at once (503 with Retry-After) instead of queueing into a slow 504: under overload
 the refusals cost microseconds and the admitted requests still meet their deadlines. A dual-mode
 /plan frame (``dual``) counts as a /plan frame at its own measured cost: its graph runs both
@@ -15,10 +17,12 @@ branches, on the same inference thread.
 from __future__ import annotations
 
 import math
+import time
 from contextlib import contextmanager
 
 HEADROOM = 0.8  # admit only what the estimate finishes within 80% of the time left: costs vary
 EWMA = 0.1  # weight of the newest measurement in the running cost
+BULK_MEMORY_S = 5.0  # a bulk drain rate older than this is forgotten: the next request measures it
 
 
 class Overloaded(Exception):
@@ -40,6 +44,8 @@ class Admission:
         self.in_system = 0  # /plan frames, dual ones included
         self.dual = 0  # of which dual-mode
         self.bulk = 0  # V2 rows; admission and costs are all kept on the event loop: no lock
+        self.bulk_row_s: float | None = None  # wall seconds per bulk row, as the batcher drains them
+        self.bulk_seen = -math.inf  # time.monotonic() of that measurement
 
     @property
     def cost_s(self) -> float:
@@ -55,7 +61,9 @@ class Admission:
         """Estimated seconds until ``frames`` more frames of a lane would be done."""
         duals = (self.dual + frames * dual) * (self.dual_s - self.frame_s)  # what dual's graph adds
         if bulk:
-            return (self.frames + frames) * self.cost_s + duals
+            drain = self.bulk_drain_s()
+            ahead = (self.frames + frames) * self.cost_s
+            return max(ahead, (self.bulk + frames) * drain if drain else 0.0) + duals
         slice_s = min(self.bulk, self.bulk_slice) * self.frame_s  # one bulk batch may be running
         return (self.in_system + frames) * self.cost_s + duals + slice_s
 
@@ -63,11 +71,12 @@ class Admission:
         """Take ``frames`` in (``dual``: /plan frames in dual mode), or raise Overloaded. Call
         ``release`` with the same lane when they are done."""
         held = self.bulk if bulk else self.in_system
+        busy = self.frames if bulk else held  # bulk rows wait for /plan's frames too
         if held + frames > self.capacity:
             lane = "bulk (V2) " if bulk else ""
             raise Overloaded("queue_full", f"{held} {lane}frames in the system (capacity "
                              f"{self.capacity}); retry shortly", self._retry_after())  # fmt: skip
-        if held and self.backlog_s(frames, bulk, dual) > HEADROOM * remaining_s:
+        if busy and self.backlog_s(frames, bulk, dual) > HEADROOM * remaining_s:
             est, left = self.backlog_s(frames, bulk, dual) * 1e3, remaining_s * 1e3
             msg = f"the backlog would take ~{est:.0f} ms, past the {left:.0f} ms left; retry shortly"
             raise Overloaded("overloaded", msg, self._retry_after())
@@ -97,6 +106,19 @@ class Admission:
             self.dual_s += EWMA * (seconds / frames - self.dual_s)
         else:
             self.frame_s += EWMA * (seconds / frames - self.frame_s)
+
+    def observe_bulk(self, rows: int, wall_s: float) -> None:
+        """``rows`` bulk rows ran after the bulk lane had waited ``wall_s`` for them (batcher)."""
+        per_row = wall_s / rows
+        fresh = self.bulk_drain_s() is not None
+        self.bulk_row_s = self.bulk_row_s + EWMA * (per_row - self.bulk_row_s) if fresh else per_row
+        self.bulk_seen = time.monotonic()
+
+    def bulk_drain_s(self) -> float | None:
+        """Wall seconds per bulk row lately, or None when not measured within ``BULK_MEMORY_S``."""
+        if self.bulk_row_s is None or time.monotonic() - self.bulk_seen > BULK_MEMORY_S:
+            return None
+        return self.bulk_row_s
 
     def observe_decode(self, seconds: float) -> None:
         self.decode_s += EWMA * (seconds - self.decode_s)

@@ -76,13 +76,17 @@ class MicroBatcher:
         max_delay_s: float = 0.0,
         on_batch: Callable[[int, float], None] | None = None,
         planning: Callable[[], bool] = lambda: False,
+        on_bulk: Callable[[int, float], None] | None = None,
     ):
         """``run(feed) -> outputs`` (every output, rows in the feed's order) is called in
         ``executor``; ``on_batch(rows, seconds)`` is told about every batch run; ``planning()``
-        says whether a /plan frame is on its way (then bulk rows go one a batch)."""
+        says whether a /plan frame is on its way (then bulk rows go one a batch);
+        ``on_bulk(rows, wall_s)`` about every batch with bulk rows: how many, and how long the
+        bulk lane waited for them (since the previous bulk rows ran, or since it filled)."""
         self.run, self.executor, self.planning = run, executor, planning
         self.max_batch, self.max_delay_s = max_batch, max_delay_s
-        self.on_batch = on_batch
+        self.on_batch, self.on_bulk = on_batch, on_bulk
+        self._bulk_since: float | None = None  # bulk rows have waited since then (None: none wait)
         self._jobs: deque[_Job] = deque()  # waiting, in round-robin order
         self._arrived = asyncio.Event()
         self._task: asyncio.Task | None = None
@@ -105,6 +109,8 @@ class MicroBatcher:
         now = time.monotonic()
         loop = asyncio.get_running_loop()
         job = _Job(feed, rows_of(feed), now + timeout_s, now, loop.create_future(), bulk=bulk)
+        if bulk and self._bulk_since is None:
+            self._bulk_since = now
         self._jobs.append(job)
         self._arrived.set()
         try:
@@ -142,6 +148,15 @@ class MicroBatcher:
                 self._jobs.append(j)
         return pieces
 
+    def _bulk_ran(self, rows: int) -> None:
+        """After a batch: tell ``on_bulk`` how fast the bulk lane drained, and restart its clock."""
+        now = time.monotonic()
+        if rows and self._bulk_since is not None and self.on_bulk is not None:
+            self.on_bulk(rows, now - self._bulk_since)
+        waiting = any(j.bulk and j.taken < j.rows for j in self._jobs)
+        if rows or not waiting:  # a batch without bulk rows leaves the clock running
+            self._bulk_since = now if waiting else None
+
     async def _gather(self) -> None:
         """Wait for a job; then, with ``max_delay_s``, for company up to a full batch."""
         while not self._jobs:
@@ -177,6 +192,7 @@ class MicroBatcher:
             rows = sum(b - a for _, a, b in pieces)
             if self.on_batch is not None:
                 self.on_batch(rows, took)
+            self._bulk_ran(sum(b - a for j, a, b in pieces if j.bulk))
             offset = 0
             for j, a, b in pieces:
                 j.parts.append({k: v[offset : offset + b - a] for k, v in out.items()})

@@ -95,7 +95,8 @@ class AppState:
             admission = self.admission[name]
             batcher = MicroBatcher(model.run_feed, self.inference, s.max_batch, s.max_batch_delay_ms / 1e3,
                                    on_batch=self._batch_observer(name),
-                                   planning=lambda a=admission: a.in_system > 0)  # fmt: skip
+                                   planning=lambda a=admission: a.in_system > 0,
+                                   on_bulk=admission.observe_bulk)  # fmt: skip
             batcher.start()
             self.batchers[name] = batcher
             if model.dual is not None:  # its own queue: a dual batch runs the other graph

@@ -1,6 +1,8 @@
 """Admission control: frames are counted, and a request is refused when the system is full or
 the backlog could not finish before its deadline."""
 
+import time
+
 import pytest
 
 from service.admission import Admission, Overloaded
@@ -58,3 +60,28 @@ def test_dual_frames_count_at_their_own_measured_cost():
     for _ in range(100):  # the cost follows its own batches, and leaves the planner's alone
         a.observe_batch(frames=2, seconds=0.2, dual=True)
     assert a.dual_s == pytest.approx(0.1, rel=0.01) and a.frame_s == pytest.approx(0.02)
+
+
+def test_bulk_rows_are_admitted_at_the_rate_they_were_seen_to_drain(monkeypatch):
+    a = Admission(capacity=1000, frame_s=0.01)
+    a.admit(1, remaining_s=2.0)  # a /plan frame in the system
+    a.admit(64, remaining_s=2.0, bulk=True)  # 65 frames x 10 ms: fits
+    a.release(64, bulk=True)
+    for _ in range(50):  # behind /plan's frames the bulk rows went one a batch, 30 ms apart
+        a.observe_bulk(rows=1, wall_s=0.03)
+    assert a.bulk_drain_s() == pytest.approx(0.03)
+    with pytest.raises(Overloaded) as err:  # 64 rows x 30 ms > 80% of 2 s
+        a.admit(64, remaining_s=2.0, bulk=True)
+    assert err.value.reason == "overloaded" and "1920 ms" in err.value.message
+    a.admit(32, remaining_s=2.0, bulk=True)  # 32 x 30 ms fits
+    a.release(32, bulk=True)
+    a.release(1)
+    a.admit(64, remaining_s=2.0, bulk=True)  # nothing else in: an idle model takes anything
+    a.release(64, bulk=True)
+    a.admit(1, remaining_s=2.0)
+    now = time.monotonic()
+    monkeypatch.setattr(time, "monotonic", lambda: now + 6.0)  # the rate is forgotten after 5 s
+    assert a.bulk_drain_s() is None
+    a.admit(64, remaining_s=2.0, bulk=True)  # let in to measure it afresh
+    a.observe_bulk(rows=4, wall_s=0.02)  # a fresh measurement replaces the forgotten one
+    assert a.bulk_drain_s() == pytest.approx(0.005)

@@ -3,6 +3,7 @@ share batches fairly, deadlines are enforced."""
 
 import asyncio
 import threading
+import time
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
@@ -157,3 +158,23 @@ def test_bulk_rows_go_one_a_batch_while_a_plan_frame_is_on_its_way(planning):
 
     assert _run(main()) == [0.0, 10.0, 20.0, 30.0, 40.0, 50.0]  # in order, whatever the slices
     assert [len(c) for c in calls] == ([1] * 6 if planning else [4, 2])
+
+
+def test_the_bulk_lane_reports_how_fast_its_rows_drain():
+    seen, plan_calls = [], []
+
+    def run(f):
+        time.sleep(0.02)  # each batch takes 20 ms
+        return times_ten(plan_calls)(f)
+
+    async def main():
+        b = MicroBatcher(run, ThreadPoolExecutor(1), max_batch=8, planning=lambda: True,
+                         on_bulk=lambda rows, wall: seen.append((rows, wall)))  # fmt: skip
+        b.start()
+        await b.submit(feed(range(3)), timeout_s=5, bulk=True)  # one row a batch: /plan is on its way
+        await b.submit(feed([7]), timeout_s=5)  # a /plan frame alone: the bulk lane is not told
+        await b.stop()
+
+    _run(main())
+    assert [rows for rows, _ in seen] == [1, 1, 1]
+    assert all(0.02 <= wall < 1.0 for _, wall in seen)  # each waited at least its own batch
