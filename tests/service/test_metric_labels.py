@@ -24,10 +24,10 @@ def test_bogus_paths_and_models_leave_the_scrape_the_same_size(model_repo):
 
         bogus("warm", 3)  # each kind of answer once, so its series exist
         before = c.get("/metrics").text
-        bogus("x", 800)
+        bogus("x", 2500)  # 10,000 distinct bogus paths and model names, four kinds
         after = c.get("/metrics").text
     # the same series (names and labels) before and after; only their values moved
     assert series(after) == series(before)
     assert len(after.splitlines()) == len(before.splitlines())
-    assert "x799" not in after and "/made/up" not in after
+    assert "x2499" not in after and "/made/up" not in after
     assert 'endpoint="other"' in after and 'endpoint="/v2/models/{name}/infer"' in after
