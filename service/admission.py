@@ -44,8 +44,8 @@ class Admission:
         self.in_system = 0  # /plan frames, dual ones included
         self.dual = 0  # of which dual-mode
         self.bulk = 0  # V2 rows; admission and costs are all kept on the event loop: no lock
-        self.bulk_row_s: float | None = None  # wall seconds per bulk row, as the batcher drains them
-        self.bulk_seen = -math.inf  # time.monotonic() of that measurement
+        self.bulk_row_s = 0.0  # wall seconds per bulk row, as the batcher drains them
+        self.bulk_seen = -math.inf  # time.monotonic() of that measurement (never: forgotten)
 
     @property
     def cost_s(self) -> float:
@@ -109,16 +109,13 @@ class Admission:
 
     def observe_bulk(self, rows: int, wall_s: float) -> None:
         """``rows`` bulk rows ran after the bulk lane had waited ``wall_s`` for them (batcher)."""
-        per_row = wall_s / rows
-        fresh = self.bulk_drain_s() is not None
-        self.bulk_row_s = self.bulk_row_s + EWMA * (per_row - self.bulk_row_s) if fresh else per_row
+        drain, per_row = self.bulk_drain_s(), wall_s / rows
+        self.bulk_row_s = per_row if drain is None else drain + EWMA * (per_row - drain)
         self.bulk_seen = time.monotonic()
 
     def bulk_drain_s(self) -> float | None:
         """Wall seconds per bulk row lately, or None when not measured within ``BULK_MEMORY_S``."""
-        if self.bulk_row_s is None or time.monotonic() - self.bulk_seen > BULK_MEMORY_S:
-            return None
-        return self.bulk_row_s
+        return self.bulk_row_s if time.monotonic() - self.bulk_seen <= BULK_MEMORY_S else None
 
     def observe_decode(self, seconds: float) -> None:
         self.decode_s += EWMA * (seconds - self.decode_s)

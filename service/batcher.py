@@ -150,10 +150,12 @@ class MicroBatcher:
 
     def _bulk_ran(self, rows: int) -> None:
         """After a batch: tell ``on_bulk`` how fast the bulk lane drained, and restart its clock."""
+        if self._bulk_since is None:  # no bulk rows wait: /plan-only traffic stops here
+            return
         now = time.monotonic()
-        if rows and self._bulk_since is not None and self.on_bulk is not None:
+        if rows and self.on_bulk is not None:
             self.on_bulk(rows, now - self._bulk_since)
-        waiting = any(j.bulk and j.taken < j.rows for j in self._jobs)
+        waiting = any(j.bulk for j in self._jobs)  # served jobs have left the queue
         if rows or not waiting:  # a batch without bulk rows leaves the clock running
             self._bulk_since = now if waiting else None
 

@@ -161,11 +161,11 @@ def test_bulk_rows_go_one_a_batch_while_a_plan_frame_is_on_its_way(planning):
 
 
 def test_the_bulk_lane_reports_how_fast_its_rows_drain():
-    seen, plan_calls = [], []
+    seen, calls = [], []
 
     def run(f):
         time.sleep(0.02)  # each batch takes 20 ms
-        return times_ten(plan_calls)(f)
+        return times_ten(calls)(f)
 
     async def main():
         b = MicroBatcher(run, ThreadPoolExecutor(1), max_batch=8, planning=lambda: True,
