@@ -13,17 +13,20 @@ from contextlib import asynccontextmanager
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse
+from fastapi.responses import JSONResponse, Response
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.routing import compile_path
 
+from service import v2_infer
 from service.deps import key_error
 from service.discard import LARGE, Discard
-from service.gate import at_the_door
+from service.gate import V2_INFER, at_the_door
 from service.openapi import name_models
 from service.routers import ask, chat, health, models, plan, v2
 from service.settings import Settings
 from service.state import ApiError, AppState
+from service.tensors import HEADER
+from service.v2_infer import check_ready
 
 _UNTIMED = {"/metrics", "/healthz", "/readyz", "/v2/health/live", "/v2/health/ready"}
 _OPEN = _UNTIMED | {"/openapi.json", "/v2"}  # no API key needed: probes, the scrape, the schema
@@ -203,6 +206,8 @@ class Intake:
             self.uploading -= 1
         if body is None:  # refused, or the client went away
             return
+        if scope["method"] == "POST" and self.endpoints.of(scope) == V2_INFER:
+            return await self._infer(scope, send, body, headers)
         replayed = False
 
         async def replay():
@@ -213,6 +218,19 @@ class Intake:
             return await receive()  # after the body: wait for a disconnect, as the server would
 
         await self.app(scope, replay, send)
+
+    async def _infer(self, scope, send, body: bytes, headers: dict) -> None:
+        """A V2 infer, answered here without FastAPI's routing (``service.v2_infer``: why)."""
+        named, length = scope["state"], headers.get(HEADER.encode())
+        length = None if length is None else length.decode("latin-1")
+        try:
+            check_ready(self.state, named.get("admitted", False))
+            content, extra = await v2_infer.infer(
+                self.state, scope["path"].split("/")[3], body, length, named
+            )
+        except ApiError as err:
+            return await self._answer(scope, send, err)
+        await Response(content, headers=extra)(scope, None, send)
 
     async def _answer(self, scope, send, err: ApiError, unread=None) -> None:
         """Answer ``err``; with ``unread`` (the request's receive, its body not yet taken) and a

@@ -59,6 +59,11 @@ class _Job:
     bulk: bool = False
 
 
+def _expire(future: asyncio.Future) -> None:
+    if not future.done():
+        future.set_exception(DeadlineExceeded())
+
+
 def rows_of(feed: Feed) -> int:
     return len(next(iter(feed.values())))
 
@@ -113,11 +118,13 @@ class MicroBatcher:
             self._bulk_since = now
         self._jobs.append(job)
         self._arrived.set()
+        # a timer on the job's own future, not wait_for(shield(...)): their two futures more
+        # cost an answer two event-loop turns (about 0.1 ms here); the loop skips a done job
+        timer = loop.call_at(loop.time() + timeout_s, _expire, job.future)
         try:
-            return await asyncio.wait_for(asyncio.shield(job.future), timeout_s)
-        except TimeoutError:
-            job.future.cancel()  # the loop drops it, and no result is left unretrieved
-            raise DeadlineExceeded from None
+            return await job.future
+        finally:
+            timer.cancel()
 
     def _take(self) -> list[tuple[_Job, int, int]]:
         """Rows for the next batch, one per waiting job in turn, /plan frames before bulk rows:

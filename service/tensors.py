@@ -10,6 +10,7 @@ back the same way. This is what ``tritonclient.http`` sends by default.
 from __future__ import annotations
 
 import json
+import math
 import re
 
 import numpy as np
@@ -48,14 +49,12 @@ def _bad(message: str) -> ApiError:
 
 def check_values(name: str, arr: np.ndarray, commands: int) -> None:
     """Values the graph cannot take get a 400, not an ONNX Runtime error: a command outside
-    0..commands-1 (negative ones too, which an index would wrap), has_prev outside [0, 1], and
-    floats that are not finite."""
+    0..commands-1 (negative ones too, which an index would wrap) and has_prev outside [0, 1]
+    (floats that are not finite are refused as they are read, by ``to_array``)."""
     if name == "command" and arr.size and (arr.min() < 0 or arr.max() >= commands):
         raise _bad(
             f"command: values {arr.min()}..{arr.max()} outside 0..{commands - 1} (right, left, straight)"
         )
-    if arr.dtype.kind == "f" and not np.isfinite(arr).all():
-        raise _bad(f"{name}: values must be finite")
     if name == "has_prev" and arr.size and (arr.min() < 0 or arr.max() > 1):
         raise _bad("has_prev: values must be in [0, 1]")
 
@@ -97,7 +96,7 @@ def to_array(t: Tensor, blob: bytes | None) -> np.ndarray:
     dtype = NUMPY[t.datatype]
     try:
         if blob is not None:
-            if len(blob) != int(np.prod(t.shape)) * dtype.itemsize:
+            if len(blob) != math.prod(t.shape) * dtype.itemsize:
                 raise ValueError
             arr = np.frombuffer(blob, dtype=dtype).reshape(t.shape)
         elif t.data is not None:

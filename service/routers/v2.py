@@ -1,35 +1,20 @@
 """KServe V2 / Open Inference Protocol, so standard clients (``tritonclient.http``, KServe's)
 call the planner graphs directly: raw tensors in, raw tensors out, no frame decoding. JSON
-tensors and Triton's binary tensor extension (``service.tensors``). Inference still runs in the
-inference executor, never on the event loop.
+tensors and Triton's binary tensor extension (``service.tensors``). Inference runs in the
+inference executor, never on the event loop; infer itself is served by ``service.v2_infer``.
 """
 
 from __future__ import annotations
 
-import asyncio
-import time
-from contextlib import nullcontext
-
 from fastapi import APIRouter, Request, Response
 
-from service.admission import Overloaded
-from service.batcher import DeadlineExceeded, rows_of
+from service import v2_infer
 from service.deps import AuthDep, ReadyDep, StateDep
-from service.gate import refused
 from service.openapi import V2_INFER_BODY, errors
-from service.planning import remaining_s
-from service.state import ApiError, AppState
-from service.tensors import DTYPES, HEADER, encode_response, infer_inputs
+from service.tensors import DTYPES, HEADER
+from service.v2_infer import MAX_BATCH, served_model
 
 router = APIRouter(prefix="/v2", tags=["kserve-v2"])
-MAX_BATCH = 64
-
-
-def _model(state: AppState, name: str):
-    if name not in state.models:
-        loaded = ", ".join(sorted(state.models))
-        raise ApiError(404, "unknown_model", f"unknown model {name!r}; loaded: {loaded}")
-    return state.models[name]
 
 
 @router.get("/health/live")
@@ -58,7 +43,7 @@ def all_stats(state: StateDep) -> dict:
 @router.get("/models/{name}/stats", dependencies=[AuthDep])
 def model_stats(name: str, state: StateDep) -> dict:
     """Triton's statistics extension (``get_inference_statistics``), over /plan and V2 infer."""
-    model = _model(state, name)
+    model = served_model(state, name)
     return {"model_stats": [state.stats[name].as_triton(name, model.version)]}
 
 
@@ -66,7 +51,7 @@ def model_stats(name: str, state: StateDep) -> dict:
 def model_config(name: str, state: StateDep) -> dict:
     """Triton's model configuration extension (``get_model_config``): the graph's inputs and
     outputs with the batch axis left out of ``dims``, as Triton writes a batching model's."""
-    model = _model(state, name)
+    model = served_model(state, name)
     m = model.manifest
 
     def tensor(s: dict) -> dict:
@@ -80,7 +65,7 @@ def model_config(name: str, state: StateDep) -> dict:
 
 @router.get("/models/{name}", dependencies=[AuthDep])
 def metadata(name: str, state: StateDep) -> dict:
-    model = _model(state, name)
+    model = served_model(state, name)
     m = model.manifest
 
     def spec(s: dict) -> dict:
@@ -94,7 +79,7 @@ def metadata(name: str, state: StateDep) -> dict:
 
 @router.get("/models/{name}/ready", dependencies=[AuthDep])
 def model_ready(name: str, state: StateDep, response: Response) -> dict:
-    _model(state, name)
+    served_model(state, name)
     response.status_code = 200 if state.ready else 503
     return {"name": name, "ready": state.ready}
 
@@ -102,30 +87,8 @@ def model_ready(name: str, state: StateDep, response: Response) -> dict:
 @router.post("/models/{name}/infer", dependencies=[AuthDep], openapi_extra=V2_INFER_BODY,
              responses=errors(400, 401, 404, 413, 503, 504, v2=True))  # fmt: skip
 async def infer(name: str, request: Request, state: ReadyDep) -> Response:
-    t0 = getattr(request.state, "t0", None) or time.perf_counter()  # arrival, set at the door
-    model = _model(state, name)
-    request.state.model = name
-    body, loop = await request.body(), asyncio.get_running_loop()
-    # parsing a large JSON tensor takes long: in a thread of its own, never on the event loop
-    # nor in the decode pool, where it would hold /plan's frames up
-    req, feed, wanted, binary = await loop.run_in_executor(
-        state.parsing, infer_inputs, model, body, request.headers.get(HEADER), MAX_BATCH
-    )
-    batch = rows_of(feed)
-    admission = state.admission[name]
-    if batch > admission.capacity:
-        raise ApiError(400, "bad_tensor", f"batch {batch} is over the {admission.capacity} frames model "
-                       f"{name} admits at once; split it")  # fmt: skip
-    at_door = getattr(request.state, "admitted_rows", None) == batch  # admitted from its lengths
-    try:
-        with nullcontext() if at_door else admission.slot(batch, remaining_s(state, t0), bulk=True):
-            out, info = await state.batchers[name].submit(feed, remaining_s(state, t0), bulk=True)
-    except Overloaded as err:
-        raise refused(name, err) from None
-    except DeadlineExceeded:
-        raise ApiError(504, "deadline", f"no answer within {state.settings.deadline_ms:g} ms") from None
-    state.stats[name].ok(time.perf_counter() - t0, info.queue_s, info.inference_s, batch)
-    state.metrics.planned(name, "vision", batch)
-    head = {"model_name": name, "model_version": model.version, "id": req.id}
-    content, headers = encode_response(head, {n: out[n] for n in wanted}, binary)
+    """Declared here for the schema; the intake serves it (``service.v2_infer``) before routing,
+    and a request that got this far is answered by the same function."""
+    body, named = await request.body(), request.scope.setdefault("state", {})
+    content, headers = await v2_infer.infer(state, name, body, request.headers.get(HEADER), named)
     return Response(content, headers=headers)
