@@ -172,3 +172,28 @@ def test_tritonclient_server_metadata_model_config_and_statistics(server):
     assert stats["inference_count"] == before + 2 and stats["inference_stats"]["success"]["ns"] > 0
     every = client.get_inference_statistics()["model_stats"]
     assert {s["name"] for s in every} == {"tiny", "base"}
+
+
+def test_infer_served_by_the_intake_is_timed_counted_and_refused_like_any_route(server):
+    """V2 infer skips FastAPI's routing (service.v2_infer): its request metrics, its failures'
+    counts and the framework's own 405 for another method must not notice."""
+    import tritonclient.http as triton
+
+    client = triton.InferenceServerClient(server.url.removeprefix("http://"))
+    before = httpx.get(f"{server.url}/metrics").text
+    client.infer("tiny", _bound(triton))  # binary: parsed on the event loop
+    r = httpx.post(f"{server.url}/v2/models/nope/infer", json={"inputs": _inputs()}, timeout=30)
+    assert r.status_code == 404 and r.json()["reason"] == "unknown_model" and "tiny" in r.json()["error"]
+    r = httpx.put(f"{server.url}/v2/models/tiny/infer", content=b"{}", timeout=30)
+    assert r.status_code == 405 and r.json()["reason"] == "method_not_allowed"
+    after = httpx.get(f"{server.url}/metrics").text
+
+    def count(text: str, series: str) -> float:
+        line = next((x for x in text.splitlines() if x.startswith(series + " ")), f"{series} 0")
+        return float(line.rsplit(" ", 1)[1])
+
+    infer = 'endpoint="/v2/models/{name}/infer"'
+    timed = f'dima_request_duration_seconds_count{{code="200",{infer},mode="",model="tiny"}}'
+    refused = f'dima_request_failures_total{{{infer},reason="unknown_model"}}'
+    assert count(after, timed) == count(before, timed) + 1
+    assert count(after, refused) == count(before, refused) + 1
