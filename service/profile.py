@@ -1,6 +1,6 @@
 """Where one ``/plan`` request's CPU goes: ``python -m service.profile [--model_dir artifacts]
 [--model tiny] [--runs 200] [--threads 2] [--ort-spin run] [--decode-threads 2] [--spy-rate 200]
-[--clients 1] [--json out.json]``.
+[--clients 1] [--frames DIR] [--json out.json]``.
 
 Three measurements, one after the other (on two cores they would skew each other):
 1. each stage's floor alone, in this process (``service.floors``): wall p50 and CPU per call;
@@ -259,15 +259,25 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--clients", type=int, default=1,
                    help="clients in the sampled run: above 1 they overlap, and the stage table is the "
                    "server's CPU under saturating load (the bars still come from one client)")  # fmt: skip
+    frames_help = (
+        "a keyframe folder: six camera JPEGs and a meta.json (default examples/frame0); a load "
+        "test's own (its frame cache's frame0) sets its CPU per request beside these floors"
+    )
+    p.add_argument("--frames", type=Path, default=EXAMPLE, help=frames_help)
     p.add_argument("--json", type=Path, help="write the figures here too")
     args = p.parse_args(argv)
     if not (args.model_dir / args.model / "planner.onnx").is_file():
         print(f"no planner.onnx for {args.model} under {args.model_dir} (run python -m export)",
               file=sys.stderr)  # fmt: skip
         return 2
-    meta_json = (EXAMPLE / "meta.json").read_text()
+    try:
+        meta_json = (args.frames / "meta.json").read_text()
+        frames = camera_frames(args.frames)
+    except OSError as err:
+        print(f"--frames {args.frames}: {err.strerror}: {err.filename} (six camera JPEGs and a meta.json)",
+              file=sys.stderr)  # fmt: skip
+        return 2
     meta = PlanMeta(**{k: v for k, v in json.loads(meta_json).items() if k in ("command", "ego_status")})
-    frames = camera_frames()
     body, ctype = floors.multipart_body(frames, meta.model_dump_json(exclude_none=True))
 
     model = ServedModel(args.model_dir / args.model, args.threads, spin=Spin(args.ort_spin))

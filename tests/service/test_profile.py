@@ -151,6 +151,12 @@ def test_refuses_a_repository_without_the_model(tmp_path, capsys):
     assert "run python -m export" in capsys.readouterr().err
 
 
+def test_refuses_a_frames_folder_without_the_six_cameras(tmp_path, capsys):
+    (tmp_path / "meta.json").write_text('{"command": "left"}')
+    assert main(["--model_dir", "artifacts", "--frames", str(tmp_path)]) == 2
+    assert "CAM_FRONT.jpg" in capsys.readouterr().err
+
+
 def test_the_load_clients_fail_rather_than_wait_when_the_server_is_not_there():
     """A client whose first request fails still reaches the start line, so the run raises."""
     import os
