@@ -18,6 +18,8 @@ CPU per request, in each row and for the step at the capacity: the server's from
 that does not export it), the load generator's from ``getrusage`` of this process, each over the
 requests answered in the step. Server CPU ms/req x achieved rate near 1000 per core it may use
 means the server is CPU-bound at that rate; a client near it means the client is the bottleneck.
+The report ends with the ``service.profile --frames`` command that measures the stages' floors on
+the very frames sent: floors of other frames would set this CPU against another decode's cost.
 
 Throughput at saturation on a multi-core host: give the server and the load generator their own
 cores, so the capacity is the server's and not what the client left it. E.g. on two cores::
@@ -36,6 +38,7 @@ import argparse
 import math
 import os
 import resource
+import shlex
 import statistics
 import sys
 import time
@@ -283,7 +286,8 @@ def main(args) -> int:
     try:
         check(args)
         pinned = pin(args.pin_client)  # before the warm-up: every request comes from the pinned CPUs
-        bodies = Bodies(load_keyframes(chosen_frames(args)))
+        folder = chosen_frames(args)
+        bodies = Bodies(load_keyframes(folder))
         one = warm_up(args.url, args.model, bodies, args.warmup)
     except Refused as err:
         print(f"python -m loadtest capacity: error: {err}", file=sys.stderr)
@@ -317,6 +321,9 @@ def main(args) -> int:
     else:  # CPU seconds per second: near the cores it may use, the server is CPU-bound
         server = f"{at.server_cpu_ms:.2f} ms (busy {at.server_cpu_ms * at.achieved / 1e3:.2f} cores)"
     print(f"CPU per request at {capacity:.2f} req/s: server {server}, client {fmt(at.client_cpu_ms, 2)} ms")
+    # floors of other frames would set this CPU against a lighter or heavier decode (docs/service.md)
+    profile = f"python -m service.profile --model {args.model} --frames {shlex.quote(str(folder / 'frame0'))}"
+    print(f"floors of these frames: {profile}")
     demand, usable = args.vehicles * args.hz, capacity * args.headroom
     replicas = fleet_size(args.vehicles, args.hz, capacity, args.headroom)
     print(f"fleet: {args.vehicles} vehicles x {args.hz:g} Hz = {demand:.2f} req/s; per replica "

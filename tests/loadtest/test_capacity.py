@@ -101,6 +101,9 @@ def test_capacity_is_the_highest_passing_rate_and_sizes_the_fleet(url, frame_cac
     assert at and float(at[1]) == found and (float(at[2]), float(at[4])) == cpu[found], out
     assert float(at[3]) > 0, out
     assert "assuming: every replica is this one" in out
+    profile = r"^floors of these frames: python -m service.profile --model tiny --frames (\S+)$"
+    floors = re.search(profile, out, re.MULTILINE)
+    assert floors and (Path(floors[1]) / "CAM_FRONT.jpg").is_file(), out  # the very frames it sent
     assert "req/s" in err  # the progress bar, on stderr
 
 
