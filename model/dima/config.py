@@ -40,6 +40,9 @@ class DiMAConfig:
     name: str = "dima_tiny"
     mask_ratio: float = 0.3  # share of BEV tokens masked before the Q-former (reconstruction)
     distill_tau: float = 1.0  # softmax temperature of the distilled feature distributions
+    # a study, not the paper's recipe: the LLM reads the true ego status at PLAN in training, so the
+    # teacher knows what the cameras barely show (the speed); the vision planner still plans alone
+    privileged_teacher: bool = False
     tasks: DiMATasks = field(default_factory=DiMATasks)
     weights: DiMALossWeights = field(default_factory=DiMALossWeights)
 

@@ -22,6 +22,8 @@ from model.mllm.lm import lm_width
 from model.mllm.model import BEAM_KEYS, MLLM, surrogate_head
 from model.planner import per_command
 
+STATUS = 3  # ego status: speed, acceleration, yaw rate (model.world.labels)
+
 
 class DiMA(nn.Module):
     def __init__(self, cfg: DiMAConfig, mllm: MLLM):
@@ -41,6 +43,10 @@ class DiMA(nn.Module):
         self.add_agent = nn.Linear(ADD_FEATURES, p.dim)  # an added agent's token (paper: a linear layer)
         self.empty_agent = nn.Parameter(torch.zeros(p.dim))  # what a removed agent's slot holds
         self.edit_head = surrogate_head(h, m.modes * m.waypoints * 2)
+        if cfg.privileged_teacher:  # from zero: the MLLM it starts from reads as it did
+            self.status_in = nn.Linear(STATUS, h)
+            nn.init.zeros_(self.status_in.weight)
+            nn.init.zeros_(self.status_in.bias)
 
     def positions(self, kind: str) -> slice:
         """Where the Q-former of ``kind`` (bev, agent) puts its tokens in the LM's sequence: after BOS,
@@ -61,23 +67,29 @@ class DiMA(nn.Module):
         attention_mask: Tensor | None = None,
         tag: Tensor | None = None,
         keep: Tensor | None = None,
+        status: Tensor | None = None,
     ) -> dict[str, Tensor]:
         """One LM pass over [prefix; text]: beam as ``beam``; input_ids, attention_mask [B, T] the
-        text (None: the scene alone); tag [B, 4]; keep [B] (``MLLM.scene_embeds``).
+        text (None: the scene alone); tag [B, 4]; keep [B] (``MLLM.scene_embeds``); status [B, 3],
+        the true ego status added at PLAN (``privileged_teacher`` only).
 
         Returns hidden [B, P + T, H] (penultimate layer), ego_features [B, H] (hidden at PLAN) and,
         with text, text_logits [B, T, V] (position t predicts input_ids[:, t]).
         """
         mllm = self.mllm
         embeds = mllm.prefix(beam, tag, keep)  # [B, P, H]
-        p = embeds.shape[1]
+        p, plan_at = embeds.shape[1], 1 + mllm.cfg.scene_tokens
+        if status is not None:
+            at_plan = torch.zeros_like(embeds)
+            at_plan[:, plan_at] = self.status_in(status)
+            embeds = embeds + at_plan
         mask = None
         if input_ids is not None:
             embeds = torch.cat([embeds, mllm.lm.get_input_embeddings()(input_ids)], 1)
             mask = torch.cat([attention_mask.new_ones(attention_mask.shape[0], p), attention_mask], 1)
         out = mllm.lm(inputs_embeds=embeds, attention_mask=mask, output_hidden_states=True)
         hidden = out.hidden_states[-2]
-        res = {"hidden": hidden, "ego_features": hidden[:, 1 + mllm.cfg.scene_tokens]}
+        res = {"hidden": hidden, "ego_features": hidden[:, plan_at]}
         if input_ids is not None:
             res["text_logits"] = out.logits[:, p - 1 : -1]
         return res

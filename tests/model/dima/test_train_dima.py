@@ -148,3 +148,25 @@ def test_bad_paths_exit_2(tmp_path, mllm_world, encoder_ckpt):
     args = ["--init-from", str(encoder_ckpt), "--init-mllm", str(tmp_path / "none.pt"),
             "--data", str(mllm_world), "--out", str(tmp_path / "x")]  # fmt: skip
     assert main(args) == 2
+
+
+def test_the_privileged_teacher_reads_the_true_status_at_plan_and_only_there(
+    tmp_path, mllm_world, encoder_ckpt, mllm_run
+):
+    with pytest.raises(SystemExit, match="--no-dual"):  # dual would hand the status to the vision head
+        run(tmp_path, mllm_world, encoder_ckpt, mllm_run, "dual", "--privileged-teacher")
+    out = run(tmp_path, mllm_world, encoder_ckpt, mllm_run, "priv", "--privileged-teacher", "--no-dual")
+    model, _, _ = load_dima(out / "checkpoint.pt")
+    assert model.cfg.privileged_teacher and model.status_in.weight.abs().sum() > 0  # it trained
+    model.eval()
+    torch.manual_seed(0)
+    planner_cfg, b = model.planner.cfg, 2
+    h, w = planner_cfg.image_size
+    images = torch.rand(b, 6, 3, h, w)
+    ego2img = torch.eye(4).expand(b, 6, 4, 4).clone()
+    with torch.no_grad():
+        beam = model.beam(model.planner(images, ego2img, torch.tensor([0, 2])))
+        slow, fast = (model.read(beam, status=torch.tensor([[v, 0.0, 0.0]] * b)) for v in (1.0, 12.0))
+    plan_at = 1 + model.mllm.cfg.scene_tokens
+    assert torch.equal(slow["hidden"][:, :plan_at], fast["hidden"][:, :plan_at])  # causal: the scene as read
+    assert not torch.allclose(slow["ego_features"], fast["ego_features"])  # the teacher knows the speed
