@@ -151,7 +151,7 @@ def test_bad_paths_exit_2(tmp_path, mllm_world, encoder_ckpt):
 
 
 def test_the_privileged_teacher_reads_the_true_status_at_plan_and_only_there(
-    tmp_path, mllm_world, encoder_ckpt, mllm_run
+    tmp_path, mllm_world, encoder_ckpt, mllm_run, capsys
 ):
     with pytest.raises(SystemExit, match="--no-dual"):  # dual would hand the status to the vision head
         run(tmp_path, mllm_world, encoder_ckpt, mllm_run, "dual", "--privileged-teacher")
@@ -170,3 +170,8 @@ def test_the_privileged_teacher_reads_the_true_status_at_plan_and_only_there(
     plan_at = 1 + model.mllm.cfg.scene_tokens
     assert torch.equal(slow["hidden"][:, :plan_at], fast["hidden"][:, :plan_at])  # causal: the scene as read
     assert not torch.allclose(slow["ego_features"], fast["ego_features"])  # the teacher knows the speed
+    from model.evaluate import main as evaluate  # its MLLM branch is no camera planner: refused
+
+    args = ["--checkpoint", str(out / "checkpoint.pt"), "--data", str(mllm_world), "--split", "train"]
+    assert evaluate([*args, "--branch", "mllm"]) == 2
+    assert "--branch vision" in capsys.readouterr().err
