@@ -232,9 +232,6 @@ def load_planner(path: str, branch: str = "vision") -> tuple[torch.nn.Module, di
     from model.dima.checkpoint import load_dima  # the MLLM's dependencies, only for DiMA
 
     model, _, state = load_dima(path)
-    if model.cfg.privileged_teacher and branch != Branch.VISION.value:
-        raise ValueError(f"{path}: its MLLM read the true ego status in training (--privileged-teacher); "
-                         "only its vision branch is a camera planner: --branch vision")  # fmt: skip
     return BranchPlanner(model, Branch(branch)), state
 
 
@@ -330,8 +327,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         model, state = load_planner(args.checkpoint, args.branch)
-    except ValueError as err:
-        print(err, file=sys.stderr)
+    except ValueError as err:  # a branch the checkpoint cannot plan with
+        print(f"{args.checkpoint}: {err}", file=sys.stderr)
         return 2
     if not isinstance(model, Planner | BranchPlanner):
         print(f"{args.checkpoint} is not a planner (pass AD-MLP as --ad-mlp)", file=sys.stderr)

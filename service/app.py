@@ -18,15 +18,14 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.routing import compile_path
 
 from service import v2_infer
-from service.deps import key_error
+from service.deps import check_ready, key_error
 from service.discard import LARGE, Discard
-from service.gate import V2_INFER, at_the_door
+from service.gate import V2_INFER, at_the_door, v2_model
 from service.openapi import name_models
 from service.routers import ask, chat, health, models, plan, v2
 from service.settings import Settings
 from service.state import ApiError, AppState
 from service.tensors import HEADER
-from service.v2_infer import check_ready
 
 _UNTIMED = {"/metrics", "/healthz", "/readyz", "/v2/health/live", "/v2/health/ready"}
 _OPEN = _UNTIMED | {"/openapi.json", "/v2"}  # no API key needed: probes, the scrape, the schema
@@ -225,9 +224,7 @@ class Intake:
         length = None if length is None else length.decode("latin-1")
         try:
             check_ready(self.state, named.get("admitted", False))
-            content, extra = await v2_infer.infer(
-                self.state, scope["path"].split("/")[3], body, length, named
-            )
+            content, extra = await v2_infer.infer(self.state, v2_model(scope["path"]), body, length, named)
         except ApiError as err:
             return await self._answer(scope, send, err)
         await Response(content, headers=extra)(scope, None, send)

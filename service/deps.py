@@ -15,15 +15,19 @@ async def get_state(request: Request) -> AppState:
     return request.app.state.dima
 
 
-async def require_ready(request: Request, state: Annotated[AppState, Depends(get_state)]) -> AppState:
-    """Ready, and not draining: except for work the intake let in, ready, before the drain began
-    (its body may arrive after the signal), which the drain waits for and answers."""
+def check_ready(state: AppState, admitted: bool) -> None:
+    """Ready, and not draining: except for work the intake let in (``admitted``), ready, before the
+    drain began (its body may arrive after the signal), which the drain waits for and answers."""
     if state.draining:
-        if not getattr(request.state, "admitted", False):
+        if not admitted:
             raise ApiError(503, "draining", "the service is shutting down", headers={"Retry-After": "1"})
-        return state  # the drain cleared ``ready``, not the models: this one is answered
+        return  # the drain cleared ``ready``, not the models: this one is answered
     if not state.ready:
         raise ApiError(503, "not_ready", "models are still loading", headers={"Retry-After": "2"})
+
+
+async def require_ready(request: Request, state: Annotated[AppState, Depends(get_state)]) -> AppState:
+    check_ready(state, getattr(request.state, "admitted", False))
     return state
 
 

@@ -55,7 +55,7 @@ def at_the_door(state: AppState, template: str, scope: dict, headers: dict[bytes
             return refused(state.ask.runtime.name, err), _nothing
         return None, state.ask.slots.release
     if template == V2_INFER:
-        name = scope["path"].split("/")[3]
+        name = v2_model(scope["path"])
         admission = state.admission.get(name)
         rows = binary_rows(state, name, headers)
         if rows:
@@ -70,6 +70,11 @@ def at_the_door(state: AppState, template: str, scope: dict, headers: dict[bytes
                              f"{admission.capacity}); retry shortly", 1)  # fmt: skip
             return refused(name, err), _nothing
     return None, _nothing
+
+
+def v2_model(path: str) -> str:
+    """The model a ``/v2/models/{name}/infer`` path names."""
+    return path.split("/")[3]
 
 
 def binary_rows(state: AppState, name: str, headers: dict[bytes, bytes]) -> int | None:

@@ -33,15 +33,6 @@ def served_model(state: AppState, name: str):
     return state.models[name]
 
 
-def check_ready(state: AppState, admitted: bool) -> None:
-    """What ``service.deps.require_ready`` says, for a request the intake let in or not."""
-    if state.draining:
-        if not admitted:
-            raise ApiError(503, "draining", "the service is shutting down", headers={"Retry-After": "1"})
-    elif not state.ready:
-        raise ApiError(503, "not_ready", "models are still loading", headers={"Retry-After": "2"})
-
-
 async def infer(state: AppState, name: str, body: bytes, header_length: str | None,
                 named: dict) -> tuple[bytes, dict[str, str]]:  # fmt: skip
     """One infer request -> (response body, its headers); raises ApiError for a client's fault.

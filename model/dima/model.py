@@ -71,7 +71,7 @@ class DiMA(nn.Module):
     ) -> dict[str, Tensor]:
         """One LM pass over [prefix; text]: beam as ``beam``; input_ids, attention_mask [B, T] the
         text (None: the scene alone); tag [B, 4]; keep [B] (``MLLM.scene_embeds``); status [B, 3],
-        the true ego status added at PLAN (``privileged_teacher`` only).
+        the true ego status, added at PLAN by a privileged teacher and ignored by any other.
 
         Returns hidden [B, P + T, H] (penultimate layer), ego_features [B, H] (hidden at PLAN) and,
         with text, text_logits [B, T, V] (position t predicts input_ids[:, t]).
@@ -79,7 +79,7 @@ class DiMA(nn.Module):
         mllm = self.mllm
         embeds = mllm.prefix(beam, tag, keep)  # [B, P, H]
         p, plan_at = embeds.shape[1], 1 + mllm.cfg.scene_tokens
-        if status is not None:
+        if status is not None and self.cfg.privileged_teacher:
             at_plan = torch.zeros_like(embeds)
             at_plan[:, plan_at] = self.status_in(status)
             embeds = embeds + at_plan

@@ -34,10 +34,8 @@ def teacher_spread(model, loader, frames: int) -> dict[str, float]:
     with tqdm(total=frames, unit="frame", desc="teacher") as bar:
         for batch in loader:
             out, _ = planner_forward(model.planner, batch, cfg, gen)
-            status = batch["ego_status"] if model.cfg.privileged_teacher else None  # as it was taught
-            qa = model.read(
-                model.beam(out), batch["input_ids"], batch["attention_mask"], batch["tag"], None, status
-            )
+            beam, status = model.beam(out), batch["ego_status"]  # read where it was taught with it
+            qa = model.read(beam, batch["input_ids"], batch["attention_mask"], batch["tag"], status=status)
             students.append(model.distill_proj(out["p_vis"]))
             teachers.append(qa["ego_features"])
             bar.update(len(out["p_vis"]))
