@@ -124,6 +124,12 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
         help="a study: the LLM reads the true ego status at PLAN in training (needs --no-dual, whose "
         "pooled features would carry it to the vision head); the vision planner still plans alone",
     )
+    p.add_argument(
+        "--privileged-agents",
+        action="store_true",
+        help="a study: the LLM reads the true agents (box, velocity, class) at PLAN in training "
+        "(needs --no-dual, as --privileged-teacher); the vision planner still plans alone",
+    )
     p.add_argument("--mask-ratio", type=float, default=DiMAConfig.mask_ratio)
     p.add_argument("--max-text", type=int, default=96, help="prompt + answer tokens kept per sequence")
     p.add_argument("--steps", type=int, default=4000)
@@ -145,13 +151,18 @@ def stage2_config(args, size: str) -> DiMAConfig:
     else:
         tasks = DiMATasks(**{t: not getattr(args, f"no_{t}") for t in TASKS})
     name = args.name or (f"{size}_control" if args.control else f"dima_{size}")
-    if args.privileged_teacher and (not tasks.mllm or tasks.dual):
+    privileged = args.privileged_teacher or args.privileged_agents
+    if privileged and (not tasks.mllm or tasks.dual):
         raise SystemExit(
-            "--privileged-teacher needs the MLLM and --no-dual: dual's pooled features would hand "
-            "the true status to the vision head, which has none at inference"
+            "--privileged-teacher and --privileged-agents need the MLLM and --no-dual: dual's pooled "
+            "features would hand the true labels to the vision head, which has none at inference"
         )
     return DiMAConfig(
-        name=name, mask_ratio=args.mask_ratio, tasks=tasks, privileged_teacher=args.privileged_teacher
+        name=name,
+        mask_ratio=args.mask_ratio,
+        tasks=tasks,
+        privileged_teacher=args.privileged_teacher,
+        privileged_agents=args.privileged_agents,
     )
 
 

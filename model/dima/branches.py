@@ -27,8 +27,8 @@ LABELS = {Branch.VISION: "", Branch.MLLM: " (MLLM branch)", Branch.DUAL: " (dual
 class BranchPlanner(nn.Module):
     def __init__(self, model: DiMA, branch: Branch):
         super().__init__()
-        if model.cfg.privileged_teacher and branch is not Branch.VISION:
-            raise ValueError("its MLLM read the true ego status in training (--privileged-teacher); only "
+        if model.cfg.privileged and branch is not Branch.VISION:
+            raise ValueError("its MLLM read true labels in training (a privileged teacher); only "
                              "its vision branch is a camera planner: --branch vision")  # fmt: skip
         self.model, self.branch = model.eval(), branch
         self.cfg = replace(model.planner.cfg, name=model.cfg.name + LABELS[branch])

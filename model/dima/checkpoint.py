@@ -43,7 +43,10 @@ def load_dima(path: str | Path, map_location: str = "cpu") -> tuple[DiMA, object
     tokenizer = tokenizer_from(state, mllm_cfg)
     model = build_dima(DiMAConfig.from_dict(state["config"]), mllm_cfg,
                        PlannerConfig.from_dict(state["planner_config"]), tokenizer)  # fmt: skip
-    model.load_state_dict(state["model"])
+    # the first privileged study (2026-12-23) named its status layer status_in
+    weights = {k.replace("status_in.", "privileged.status.", 1) if k.startswith("status_in.") else k: v
+               for k, v in state["model"].items()}  # fmt: skip
+    model.load_state_dict(weights)
     return model.eval(), tokenizer, state
 
 

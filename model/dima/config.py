@@ -40,11 +40,17 @@ class DiMAConfig:
     name: str = "dima_tiny"
     mask_ratio: float = 0.3  # share of BEV tokens masked before the Q-former (reconstruction)
     distill_tau: float = 1.0  # softmax temperature of the distilled feature distributions
-    # a study, not the paper's recipe: the LLM reads the true ego status at PLAN in training, so the
-    # teacher knows what the cameras barely show (the speed); the vision planner still plans alone
+    # studies, not the paper's recipe (model.dima.privileged): in training the LLM reads at PLAN the
+    # true ego status (the speed the cameras barely show) or the true agents (which they do show);
+    # the vision planner still plans alone
     privileged_teacher: bool = False
+    privileged_agents: bool = False
     tasks: DiMATasks = field(default_factory=DiMATasks)
     weights: DiMALossWeights = field(default_factory=DiMALossWeights)
+
+    @property
+    def privileged(self) -> bool:
+        return self.privileged_teacher or self.privileged_agents
 
     def to_dict(self) -> dict:
         return asdict(self)

@@ -6,6 +6,7 @@
         at the BEV positions --> masked-BEV reconstruction, future BEV (t+1, t+2)
         at the agent positions, after an agent is added or removed --> the edited scene's plan
     dual: max(p_vis, LLM ego features) --> both planning heads
+    a study: a privileged teacher also reads true labels at PLAN in training (model.dima.privileged)
 
 One scene encoder serves both branches and trains with every loss; the vision planner alone
 plans afterwards (``planner``, a stage-1 ``Planner`` in every respect), so it ships as one.
@@ -18,11 +19,10 @@ from torch import Tensor, nn
 
 from model.dima.config import DiMAConfig
 from model.dima.heads import ADD_FEATURES, BevDecoder
+from model.dima.privileged import PrivilegedInput
 from model.mllm.lm import lm_width
 from model.mllm.model import BEAM_KEYS, MLLM, surrogate_head
 from model.planner import per_command
-
-STATUS = 3  # ego status: speed, acceleration, yaw rate (model.world.labels)
 
 
 class DiMA(nn.Module):
@@ -43,10 +43,8 @@ class DiMA(nn.Module):
         self.add_agent = nn.Linear(ADD_FEATURES, p.dim)  # an added agent's token (paper: a linear layer)
         self.empty_agent = nn.Parameter(torch.zeros(p.dim))  # what a removed agent's slot holds
         self.edit_head = surrogate_head(h, m.modes * m.waypoints * 2)
-        if cfg.privileged_teacher:  # from zero: the MLLM it starts from reads as it did
-            self.status_in = nn.Linear(STATUS, h)
-            nn.init.zeros_(self.status_in.weight)
-            nn.init.zeros_(self.status_in.bias)
+        if cfg.privileged:  # from zero: the MLLM it starts from reads as it did
+            self.privileged = PrivilegedInput(h, cfg.privileged_teacher, cfg.privileged_agents)
 
     def positions(self, kind: str) -> slice:
         """Where the Q-former of ``kind`` (bev, agent) puts its tokens in the LM's sequence: after BOS,
@@ -67,11 +65,11 @@ class DiMA(nn.Module):
         attention_mask: Tensor | None = None,
         tag: Tensor | None = None,
         keep: Tensor | None = None,
-        status: Tensor | None = None,
+        labels: dict[str, Tensor] | None = None,
     ) -> dict[str, Tensor]:
         """One LM pass over [prefix; text]: beam as ``beam``; input_ids, attention_mask [B, T] the
-        text (None: the scene alone); tag [B, 4]; keep [B] (``MLLM.scene_embeds``); status [B, 3],
-        the true ego status, added at PLAN by a privileged teacher and ignored by any other.
+        text (None: the scene alone); tag [B, 4]; keep [B] (``MLLM.scene_embeds``); labels, the
+        batch's true labels, which a privileged teacher reads at PLAN and any other ignores.
 
         Returns hidden [B, P + T, H] (penultimate layer), ego_features [B, H] (hidden at PLAN) and,
         with text, text_logits [B, T, V] (position t predicts input_ids[:, t]).
@@ -79,9 +77,9 @@ class DiMA(nn.Module):
         mllm = self.mllm
         embeds = mllm.prefix(beam, tag, keep)  # [B, P, H]
         p, plan_at = embeds.shape[1], 1 + mllm.cfg.scene_tokens
-        if status is not None and self.cfg.privileged_teacher:
+        if labels is not None and self.cfg.privileged:
             at_plan = torch.zeros_like(embeds)
-            at_plan[:, plan_at] = self.status_in(status)
+            at_plan[:, plan_at] = self.privileged(labels)
             embeds = embeds + at_plan
         mask = None
         if input_ids is not None:

@@ -27,9 +27,7 @@ def dima_step(model: DiMA, crit: DiMACriterion, batch: dict, gen: torch.Generato
         return losses
     beam, command = model.beam(out), batch["command"]
     keep = (torch.rand(b, generator=gen) >= model.mllm.cfg.scene_drop).float().to(command.device)
-    qa = model.read(
-        beam, batch["input_ids"], batch["attention_mask"], batch["tag"], keep, batch["ego_status"]
-    )
+    qa = model.read(beam, batch["input_ids"], batch["attention_mask"], batch["tag"], keep, batch)
     llm_plan = model.mllm.plan(qa["ego_features"], command)
     losses |= crit.mllm({"text_logits": qa["text_logits"], "trajectory": llm_plan["trajectory"]}, batch)
     if tasks.distill:  # only where the LLM saw the scene: a blind sample's features hold no scene

@@ -34,8 +34,8 @@ def teacher_spread(model, loader, frames: int) -> dict[str, float]:
     with tqdm(total=frames, unit="frame", desc="teacher") as bar:
         for batch in loader:
             out, _ = planner_forward(model.planner, batch, cfg, gen)
-            beam, status = model.beam(out), batch["ego_status"]  # read where it was taught with it
-            qa = model.read(beam, batch["input_ids"], batch["attention_mask"], batch["tag"], status=status)
+            beam = model.beam(out)  # a privileged teacher reads its labels, as it was taught
+            qa = model.read(beam, batch["input_ids"], batch["attention_mask"], batch["tag"], labels=batch)
             students.append(model.distill_proj(out["p_vis"]))
             teachers.append(qa["ego_features"])
             bar.update(len(out["p_vis"]))

@@ -157,7 +157,7 @@ def test_the_privileged_teacher_reads_the_true_status_at_plan_and_only_there(
         run(tmp_path, mllm_world, encoder_ckpt, mllm_run, "dual", "--privileged-teacher")
     out = run(tmp_path, mllm_world, encoder_ckpt, mllm_run, "priv", "--privileged-teacher", "--no-dual")
     model, _, _ = load_dima(out / "checkpoint.pt")
-    assert model.cfg.privileged_teacher and model.status_in.weight.abs().sum() > 0  # it trained
+    assert model.cfg.privileged_teacher and model.privileged.status.weight.abs().sum() > 0  # it trained
     model.eval()
     torch.manual_seed(0)
     planner_cfg, b = model.planner.cfg, 2
@@ -166,7 +166,8 @@ def test_the_privileged_teacher_reads_the_true_status_at_plan_and_only_there(
     ego2img = torch.eye(4).expand(b, 6, 4, 4).clone()
     with torch.no_grad():
         beam = model.beam(model.planner(images, ego2img, torch.tensor([0, 2])))
-        slow, fast = (model.read(beam, status=torch.tensor([[v, 0.0, 0.0]] * b)) for v in (1.0, 12.0))
+        slow, fast = (model.read(beam, labels={"ego_status": torch.tensor([[v, 0.0, 0.0]] * b)})
+                      for v in (1.0, 12.0))  # fmt: skip
     plan_at = 1 + model.mllm.cfg.scene_tokens
     assert torch.equal(slow["hidden"][:, :plan_at], fast["hidden"][:, :plan_at])  # causal: the scene as read
     assert not torch.allclose(slow["ego_features"], fast["ego_features"])  # the teacher knows the speed
@@ -175,3 +176,14 @@ def test_the_privileged_teacher_reads_the_true_status_at_plan_and_only_there(
     args = ["--checkpoint", str(out / "checkpoint.pt"), "--data", str(mllm_world), "--split", "train"]
     assert evaluate([*args, "--branch", "mllm"]) == 2
     assert "--branch vision" in capsys.readouterr().err
+
+
+def test_the_agents_teacher_trains_its_summary_and_reads_no_status(
+    tmp_path, mllm_world, encoder_ckpt, mllm_run
+):
+    with pytest.raises(SystemExit, match="--no-dual"):
+        run(tmp_path, mllm_world, encoder_ckpt, mllm_run, "dual", "--privileged-agents")
+    out = run(tmp_path, mllm_world, encoder_ckpt, mllm_run, "agents", "--privileged-agents", "--no-dual")
+    model, _, _ = load_dima(out / "checkpoint.pt")
+    assert model.cfg.privileged_agents and not model.cfg.privileged_teacher
+    assert model.privileged.status is None and model.privileged.agents.out.weight.abs().sum() > 0
