@@ -26,7 +26,7 @@ from model.checkpoint import config_from
 from model.config import PlannerConfig
 from model.criterion import Criterion
 from model.dima.checkpoint import build_dima, load_dima, save_dima
-from model.dima.config import DiMAConfig, DiMATasks
+from model.dima.config import DiMAConfig, DiMALossWeights, DiMATasks
 from model.dima.criterion import DiMACriterion
 from model.dima.data import DiMADataset, make_collate
 from model.dima.step import dima_step
@@ -130,6 +130,13 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
         help="a study: the LLM reads the true agents (box, velocity, class) at PLAN in training "
         "(needs --no-dual, as --privileged-teacher); the vision planner still plans alone",
     )
+    p.add_argument(
+        "--distill-weight",
+        type=float,
+        default=DiMALossWeights.distill,
+        metavar="W",
+        help="the distillation term's weight (a study of how hard the student is pulled to the teacher)",
+    )
     p.add_argument("--mask-ratio", type=float, default=DiMAConfig.mask_ratio)
     p.add_argument("--max-text", type=int, default=96, help="prompt + answer tokens kept per sequence")
     p.add_argument("--steps", type=int, default=4000)
@@ -163,6 +170,7 @@ def stage2_config(args, size: str) -> DiMAConfig:
         tasks=tasks,
         privileged_teacher=args.privileged_teacher,
         privileged_agents=args.privileged_agents,
+        weights=DiMALossWeights(distill=args.distill_weight),
     )
 
 

@@ -178,12 +178,14 @@ def test_the_privileged_teacher_reads_the_true_status_at_plan_and_only_there(
     assert "--branch vision" in capsys.readouterr().err
 
 
-def test_the_agents_teacher_trains_its_summary_and_reads_no_status(
+def test_the_agents_teacher_trains_its_summary_reads_no_status_and_keeps_its_weight(
     tmp_path, mllm_world, encoder_ckpt, mllm_run
 ):
     with pytest.raises(SystemExit, match="--no-dual"):
         run(tmp_path, mllm_world, encoder_ckpt, mllm_run, "dual", "--privileged-agents")
-    out = run(tmp_path, mllm_world, encoder_ckpt, mllm_run, "agents", "--privileged-agents", "--no-dual")
+    extra = ("--privileged-agents", "--no-dual", "--distill-weight", "3")
+    out = run(tmp_path, mllm_world, encoder_ckpt, mllm_run, "agents", *extra)
     model, _, _ = load_dima(out / "checkpoint.pt")
     assert model.cfg.privileged_agents and not model.cfg.privileged_teacher
+    assert model.cfg.weights.distill == 3.0 and model.cfg.weights.recon == 1.0  # stored, the rest as default
     assert model.privileged.status is None and model.privileged.agents.out.weight.abs().sum() > 0
