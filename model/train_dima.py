@@ -158,13 +158,7 @@ def stage2_config(args, size: str) -> DiMAConfig:
     else:
         tasks = DiMATasks(**{t: not getattr(args, f"no_{t}") for t in TASKS})
     name = args.name or (f"{size}_control" if args.control else f"dima_{size}")
-    privileged = args.privileged_teacher or args.privileged_agents
-    if privileged and (not tasks.mllm or tasks.dual):
-        raise SystemExit(
-            "--privileged-teacher and --privileged-agents need the MLLM and --no-dual: dual's pooled "
-            "features would hand the true labels to the vision head, which has none at inference"
-        )
-    return DiMAConfig(
+    cfg = DiMAConfig(
         name=name,
         mask_ratio=args.mask_ratio,
         tasks=tasks,
@@ -172,6 +166,12 @@ def stage2_config(args, size: str) -> DiMAConfig:
         privileged_agents=args.privileged_agents,
         weights=DiMALossWeights(distill=args.distill_weight),
     )
+    if cfg.privileged and (not tasks.mllm or tasks.dual):
+        raise SystemExit(
+            "--privileged-teacher and --privileged-agents need the MLLM and --no-dual: dual's pooled "
+            "features would hand the true labels to the vision head, which has none at inference"
+        )
+    return cfg
 
 
 def setup(args, ckpt: Path):

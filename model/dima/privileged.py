@@ -16,11 +16,11 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
-from model.dima.heads import add_features
+from model.dima.heads import ADD_FEATURES, add_features
 from model.world.classes import AGENT_CLASSES
 
 STATUS = 3  # ego status: speed, acceleration, yaw rate (model.world.labels)
-AGENT_FEATURES = 6 + len(AGENT_CLASSES) + 2  # add_features' description and the velocity (vx, vy)
+AGENT_FEATURES = ADD_FEATURES + 2  # add_features' description and the velocity (vx, vy)
 
 
 def zero_linear(d_in: int, d_out: int) -> nn.Linear:
@@ -34,7 +34,7 @@ def agent_features(boxes: Tensor, cls: Tensor, vel: Tensor) -> Tensor:
     """boxes [B, A, 7] (x, y, z, l, w, h, yaw), cls int64 [B, A], vel [B, A, 2] (m/s, ego frame)
     -> [B, A, AGENT_FEATURES]."""
     b, a, _ = boxes.shape
-    desc = add_features(boxes.flatten(0, 1), cls.flatten(), len(AGENT_CLASSES))  # [B*A, 12]
+    desc = add_features(boxes.flatten(0, 1), cls.flatten(), len(AGENT_CLASSES))  # [B*A, ADD_FEATURES]
     return torch.cat([desc.unflatten(0, (b, a)), vel / 10.0], -1)
 
 
