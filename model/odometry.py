@@ -10,8 +10,8 @@ this frame's map by normalised cross-correlation; a softmax over the candidates 
 expected motion. No weights but the softmax temperature: the estimate needs no training to be
 right, only the planner needs training to use it.
 
-The ground map travels in the stream state beside the BEV, packed into BEV cells (k x k ground
-cells per BEV cell as channels), so a stream still carries one ``prev_bev`` tensor.
+The ground map (``ground_map.py``) travels in the stream state beside the BEV, so a stream still
+carries one ``prev_bev`` tensor. A learned reader of the same two maps: ``motion_reader.py``.
 """
 
 from __future__ import annotations
@@ -23,46 +23,22 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from model.config import PlannerConfig
-from model.projection import sample_in_views
+from model.ground_map import CHANNELS, GroundMap, unpack
 from model.world.labels import RANGE_X, RANGE_Y  # the BEV range; the ground map covers the same
 
 MATCH_X, MATCH_Y = 16.0, 8.0  # m, the part of this frame's map that is matched: near, well resolved
 ARC = (-0.5, 7.75, 0.25)  # m per keyframe (0.5 s): reversing slowly up to 15.5 m/s
 YAW = (-0.3, 0.301, 0.05)  # rad per keyframe
-CHANNELS = 2  # grey level and how many views saw the point (0 = unseen)
-
-
-def pack(ground: Tensor, k: int) -> Tensor:
-    """ground [B, c, nx*k, ny*k] -> [B, c*k*k, nx, ny] (each BEV cell holds its k x k ground cells)."""
-    b, c, gx, gy = ground.shape
-    x = ground.reshape(b, c, gx // k, k, gy // k, k).permute(0, 1, 3, 5, 2, 4)  # [B, c, k, k, nx, ny]
-    return x.reshape(b, c * k * k, gx // k, gy // k)
-
-
-def unpack(state: Tensor, k: int) -> Tensor:
-    """The inverse of ``pack``: [B, c*k*k, nx, ny] -> [B, c, nx*k, ny*k]."""
-    b, ck, nx, ny = state.shape
-    x = state.reshape(b, ck // (k * k), k, k, nx, ny).permute(0, 1, 4, 2, 5, 3)  # [B, c, nx, k, ny, k]
-    return x.reshape(b, ck // (k * k), nx * k, ny * k)
 
 
 class GroundOdometry(nn.Module):
     def __init__(self, cfg: PlannerConfig):
         super().__init__()
-        nx, ny = cfg.bev_size
-        cell = 2 * RANGE_X / nx
-        k = cell / cfg.ground_res
-        if abs(k - round(k)) > 1e-6 or abs(2 * RANGE_Y / ny - cell) > 1e-6:
-            raise ValueError(f"ground_res {cfg.ground_res} m must divide the (square) BEV cell of {cell} m")
-        self.k = round(k)
-        self.gx, self.gy = nx * self.k, ny * self.k
-        self.state_channels = CHANNELS * self.k * self.k
+        self.mapper = GroundMap(cfg.bev_size, cfg.ground_res)  # no weights: old checkpoints load
+        self.k, self.gx, self.gy = self.mapper.k, self.mapper.gx, self.mapper.gy
+        self.state_channels = self.mapper.state_channels
         res = cfg.ground_res
-        xs = (torch.arange(self.gx) + 0.5) * res - RANGE_X
-        ys = (torch.arange(self.gy) + 0.5) * res - RANGE_Y
-        gx, gy = torch.meshgrid(xs, ys, indexing="ij")
-        ground = torch.stack([gx, gy, torch.zeros_like(gx), torch.ones_like(gx)], -1)
-        self.register_buffer("ground", ground.reshape(-1, 4), persistent=False)  # [gx*gy, 4]
+        gx, gy = self.mapper.xy
         # the matched crop, as index ranges of the map (static slices: they export as such)
         self.crop = (
             slice(int((RANGE_X - MATCH_X) / res), int((RANGE_X + MATCH_X) / res)),
@@ -84,14 +60,7 @@ class GroundOdometry(nn.Module):
 
     def ground_map(self, images: Tensor, ego2img: Tensor) -> Tensor:
         """images uint8 [B, 6, 3, H, W], ego2img [B, 6, 4, 4] -> packed ground map [B, 2*k*k, nx, ny]."""
-        b, v, _, h, w = images.shape
-        grey = images.float().mean(2, keepdim=True).reshape(b * v, 1, h, w) / 255.0
-        sampled, seen = sample_in_views(grey, ego2img, (h, w), self.ground)  # [B, 6, 1, N], [B, 6, N]
-        sampled = sampled[:, :, 0]  # [B, 6, N]
-        views = seen.sum(1)
-        level = (sampled * seen).sum(1) / views.clamp(min=1.0)
-        ground = torch.stack([level, views], 1).reshape(b, CHANNELS, self.gx, self.gy)
-        return pack(ground, self.k)
+        return self.mapper(images, ego2img)
 
     def correlation(self, state: Tensor, prev_state: Tensor) -> Tensor:
         """state, prev_state: packed ground maps [B, 2*k*k, nx, ny] -> ncc [B, K]: this frame's crop

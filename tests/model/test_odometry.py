@@ -8,7 +8,8 @@ import pytest
 import torch
 
 from model.config import BASE, TINY
-from model.odometry import GroundOdometry, motion_target, pack, unpack
+from model.ground_map import pack, unpack
+from model.odometry import GroundOdometry, motion_target
 from model.planner import RANGE_X, RANGE_Y
 
 
