@@ -41,9 +41,11 @@ from model.frame_values import (
     unpack,
 )
 from model.metrics import PROTOCOLS, constant_velocity, metric_table
+from model.motion_reader import load_reader
 from model.odometry import motion_target
 from model.perception_metrics import PerceptionMeter
 from model.planner import Planner
+from model.read_status import ReadStatusPlanner
 from model.report_tables import headline_table, paired_lines, reaction_table, scenario_mix
 from model.world.classes import TAGS, ZERO_SHOT
 from model.world.reader import WorldReader
@@ -312,6 +314,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--batch-size", type=int, default=16, help="scenes streamed together")
     p.add_argument("--branch", choices=[b.value for b in Branch], default=Branch.VISION.value,
                    help="a stage-2 (DiMA) checkpoint: the branch whose plan is scored")  # fmt: skip
+    p.add_argument("--read-status", metavar="READER",
+                   help="a motion reader's checkpoint: a status planner plans on what it reads")  # fmt: skip
+    p.add_argument("--no-read-accel", action="store_true", help="with --read-status: no acceleration")
     p.add_argument("--json", help="write the results here")
     p.add_argument("--markdown", help="write the tables here (they are printed either way)")
     args = p.parse_args(argv)
@@ -333,8 +338,15 @@ def main(argv: list[str] | None = None) -> int:
     if not isinstance(model, Planner | BranchPlanner):
         print(f"{args.checkpoint} is not a planner (pass AD-MLP as --ad-mlp)", file=sys.stderr)
         return 2
+    if args.read_status:
+        try:
+            model = ReadStatusPlanner(model, load_reader(args.read_status), accel=not args.no_read_accel)
+        except (FileNotFoundError, ValueError) as err:
+            print(f"--read-status: {err}", file=sys.stderr)
+            return 2
     labels = load_labels(reader)
-    name = model.cfg.name + (" (blank cameras)" if args.blank_cameras else "")
+    name = model.cfg.name + (" (status read)" if args.read_status else "")
+    name += " (blank cameras)" if args.blank_cameras else ""
     predictions = {CV: constant_velocity(labels["ego_history"], labels["ego_status"])}
     if args.ad_mlp:
         baseline, _ = load_model(args.ad_mlp)
@@ -356,6 +368,7 @@ def main(argv: list[str] | None = None) -> int:
     perception = meter.summary()
     report = {
         "model": model.cfg.name, "checkpoint": str(args.checkpoint), "step": state.get("step"),
+        "read_status": args.read_status and {"reader": args.read_status, "accel": not args.no_read_accel},
         "split": args.split, "blank_cameras": args.blank_cameras, "image_size": list(reader.image_size),
         "results": results, "perception": perception, "odometry": odometry_errors(motion, labels),
         "per_frame": frames,

@@ -6,7 +6,8 @@ visual odometry (``model/odometry.py``, no trained weights) and reports, per sce
 frame with a previous one:
 
 - the speed it reads (its motion over the last keyframe / 0.5 s) against the ego's own track:
-  median and 90th percentile of the error;
+  median and 90th percentile of the error; with ``--reader`` the speed the learned motion reader
+  reads (``model/motion_reader.py``) in place of the correlation's;
 - how often the ground under no motion at all matches this frame as well as the ground under the
   true motion, for frames where the ego moves faster than 2 m/s: the share where forward motion
   is not visible on the ground map at this image size;
@@ -34,7 +35,9 @@ from tqdm import tqdm
 from model.checkpoint import load_model
 from model.config import CONFIGS
 from model.evaluate import load_labels, scene_chains
-from model.odometry import GroundOdometry, motion_target, unpack
+from model.ground_map import unpack
+from model.motion_reader import load_reader
+from model.odometry import GroundOdometry, motion_target
 from model.world.reader import WorldReader
 from model.world.scenes import KEY_STEP
 from model.world.traffic import DT
@@ -49,9 +52,12 @@ def _images(reader: WorldReader, i: int) -> torch.Tensor:
 
 
 @torch.no_grad()
-def probe(odo: GroundOdometry, reader: WorldReader, labels: dict, scenes: int, planner=None) -> dict:
+def probe(
+    odo: GroundOdometry, reader: WorldReader, labels: dict, scenes: int, planner=None, motion_reader=None
+) -> dict:
     """Per frame with a previous one: the true and read motion, the correlation at the true, the
-    zero and the best candidate; with ``planner``, its plans under each status."""
+    zero and the best candidate; with ``planner``, its plans under each status. With
+    ``motion_reader`` (``model/motion_reader.py``) the motion is its reading, not the correlation's."""
     truth = motion_target(torch.from_numpy(labels["ego_history"])).numpy()  # [N, 2]
     cand = odo.candidates.numpy()
     zero = int(np.argmin(np.abs(cand).sum(1)))
@@ -67,6 +73,8 @@ def probe(odo: GroundOdometry, reader: WorldReader, labels: dict, scenes: int, p
             if prev_map is not None:
                 seen = odo(ground, prev_map, torch.ones(1))
                 ncc, read = seen["ncc"], seen["motion"][0].numpy()  # [1, K], [2]
+                if motion_reader is not None:
+                    read = motion_reader(ground, prev_map, torch.ones(1))[0].numpy()
                 near = int(np.argmin(np.abs(cand - truth[i]).sum(1)))
                 rows["index"].append(i)
                 rows["true"].append(truth[i])
@@ -179,6 +187,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--split", default="val")
     p.add_argument("--config", choices=sorted(CONFIGS), default="tiny", help="the image size and BEV grid")
     p.add_argument("--every", type=int, default=1, help="every Nth scene")
+    p.add_argument("--reader", type=Path, help="a motion reader's checkpoint: its reading")
     p.add_argument("--status-planner", type=Path, help="a planner checkpoint trained with the ego status")
     p.add_argument("--picture", type=Path)
     p.add_argument("--index", type=int, help="the frame --picture draws")
@@ -192,6 +201,10 @@ def main(argv: list[str] | None = None) -> int:
             planner = load_model(args.status_planner)[0].eval()
             if not planner.cfg.use_ego_status:
                 raise ValueError(f"{args.status_planner} does not read the ego status")
+        motion_reader = load_reader(args.reader) if args.reader else None
+        grid = (planner.cfg if planner is not None else CONFIGS[args.config]).bev_size
+        if motion_reader is not None and tuple(motion_reader.cfg.bev_size) != tuple(grid):
+            raise ValueError(f"the reader's BEV grid {motion_reader.cfg.bev_size} is not {grid}")
         if args.picture and args.index is None:
             raise ValueError("--picture needs --index")
     except (FileNotFoundError, ValueError) as err:
@@ -206,7 +219,7 @@ def main(argv: list[str] | None = None) -> int:
         except (IndexError, ValueError) as err:
             print(f"odometry_probe: {err}", file=sys.stderr)
             return 2
-    table = report(probe(odo, reader, labels, args.every, planner), reader, labels)
+    table = report(probe(odo, reader, labels, args.every, planner, motion_reader), reader, labels)
     print(markdown(table))
     if args.json:
         args.json.write_text(json.dumps(table, indent=1) + "\n")

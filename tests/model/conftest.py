@@ -26,3 +26,17 @@ def checkpoints(small_world, tmp_path_factory):
         assert train(args) == 0
         out[config] = run / "checkpoint.pt"
     return out
+
+
+@pytest.fixture(scope="session")
+def plus_and_reader(small_world, tmp_path_factory):
+    """(a Tiny "+" planner trained with the ego status, a motion reader), each for two steps."""
+    from model.train_motion import main as train_motion
+
+    run = tmp_path_factory.mktemp("plus")
+    args = ["--config", "tiny", "--ego-status", "--data", str(small_world), "--out", str(run / "plus"),
+            "--batch-size", "4", "--workers", "0", "--steps", "2"]  # fmt: skip
+    assert train(args) == 0
+    assert train_motion(["--data", str(small_world), "--out", str(run / "reader"), "--steps", "2",
+                         "--batch-size", "4"]) == 0  # fmt: skip
+    return run / "plus" / "checkpoint.pt", run / "reader" / "checkpoint.pt"

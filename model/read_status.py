@@ -1,0 +1,68 @@
+"""A camera-only planner from a "+" planner: the ego status it was trained on, read off the
+cameras by the motion reader instead of given (``model.evaluate --read-status READER``).
+
+The status planner (``--ego-status``, the paper's "+" variant) plans far closer to the expert than
+the camera-only ones, which misread their own speed. ``ReadStatusPlanner`` keeps its network and
+feeds it, each frame, the speed and yaw rate the motion reader reads over the last keyframe (its
+arc length and yaw change / 0.5 s) and, where two readings stand in a row, the acceleration
+between them. It has the camera-only planner's interface: the status it is passed is ignored,
+and its stream state carries the planner's own, this frame's ground map and the speed read, so a
+stream still carries one tensor. The first frame of a stream has no reading: it plans at rest.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor, nn
+
+from model.motion_reader import MotionReader
+from model.planner import Planner
+from model.world.scenes import KEY_STEP
+from model.world.traffic import DT
+
+KEYFRAME_S = KEY_STEP * DT  # s between keyframes: the reading's time base
+
+
+class ReadStatusPlanner(nn.Module):
+    def __init__(self, planner: Planner, reader: MotionReader, accel: bool = True):
+        super().__init__()
+        if not planner.cfg.use_ego_status:
+            raise ValueError("the planner does not read the ego status: train it with --ego-status")
+        if tuple(reader.cfg.bev_size) != tuple(planner.cfg.bev_size):
+            grids = f"{tuple(reader.cfg.bev_size)} against {tuple(planner.cfg.bev_size)}"
+            raise ValueError(f"the reader's BEV grid is not the planner's: {grids}")
+        self.planner, self.reader, self.accel = planner, reader, accel
+        self.cfg = planner.cfg
+
+    @property
+    def state_shape(self) -> tuple[int, int, int]:
+        c, nx, ny = self.planner.state_shape
+        return (c + self.reader.state_channels + 2, nx, ny)  # + the speed read and whether it was
+
+    def forward(
+        self,
+        images: Tensor,
+        ego2img: Tensor,
+        command: Tensor,
+        ego_status: Tensor | None = None,
+        prev_bev: Tensor | None = None,
+        has_prev: Tensor | None = None,
+    ) -> dict[str, Tensor]:
+        """As ``Planner.forward``, with ``ego_status`` ignored; prev_bev [B, *state_shape]. Adds
+        ego_motion [B, 2] (the reading: arc length m, yaw change rad) and ego_status_read [B, 3]."""
+        b = images.shape[0]
+        c, g = self.planner.state_shape[0], self.reader.state_channels
+        if prev_bev is None:
+            prev_bev, has_prev = torch.zeros(b, *self.state_shape), torch.zeros(b)
+        ground = self.reader.ground(images, ego2img)  # [B, g, nx, ny]
+        motion = self.reader(ground, prev_bev[:, c : c + g], has_prev)  # [B, 2]
+        speed, yaw_rate = motion[:, 0] / KEYFRAME_S, motion[:, 1] / KEYFRAME_S
+        prev_speed, prev_read = prev_bev[:, c + g, 0, 0], prev_bev[:, c + g + 1, 0, 0]
+        both = has_prev.float() * prev_read  # two readings in a row
+        accel = (speed - prev_speed) / KEYFRAME_S * both if self.accel else torch.zeros_like(speed)
+        status = torch.stack([speed, accel, yaw_rate], 1)  # [B, 3], as the labels' ego_status
+        out = self.planner(images, ego2img, command, status, prev_bev[:, :c], has_prev)
+        planes = torch.stack([speed, has_prev.float()], 1)[:, :, None, None]  # [B, 2, 1, 1]
+        planes = planes.expand(-1, -1, *ground.shape[-2:])
+        state = torch.cat([out["bev_state"], ground, planes], 1)  # [B, c + g + 2, nx, ny]
+        return out | {"bev_state": state, "ego_motion": motion, "ego_status_read": status}
