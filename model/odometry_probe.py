@@ -181,6 +181,29 @@ def picture(odo: GroundOdometry, reader: WorldReader, labels: dict, index: int, 
     fig.savefig(path, dpi=80)
 
 
+def scatter(rows: dict, reader: WorldReader, path: Path, title: str) -> None:
+    """The speed read against the ego's own, one dot per frame, coloured by scenario."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    scenario = np.array([reader.meta[i]["scenario"] for i in rows["index"]])
+    true, read = rows["true"][:, 0] / KEYFRAME_S, rows["read"][:, 0] / KEYFRAME_S
+    fig, ax = plt.subplots(figsize=(6.5, 6))
+    for name in sorted(set(scenario)):
+        m = scenario == name
+        ax.scatter(true[m], read[m], s=4, alpha=0.5, label=name)
+    lo, hi = min(true.min(), read.min()), max(true.max(), read.max())
+    ax.plot([lo, hi], [lo, hi], "k--", lw=0.8)
+    ax.set_xlabel("the ego's speed over the last keyframe (m/s)")
+    ax.set_ylabel("speed read (m/s)")
+    ax.set_title(title)
+    ax.legend(markerscale=3, fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m model.odometry_probe", description=__doc__.split("\n")[0])
     p.add_argument("--data", required=True, help="dataset folder written by `python -m model.world generate`")
@@ -190,6 +213,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--reader", type=Path, help="a motion reader's checkpoint: its reading")
     p.add_argument("--status-planner", type=Path, help="a planner checkpoint trained with the ego status")
     p.add_argument("--picture", type=Path)
+    p.add_argument("--scatter", type=Path, help="draw the speed read against the true one here (PNG)")
     p.add_argument("--index", type=int, help="the frame --picture draws")
     p.add_argument("--json", type=Path)
     args = p.parse_args(argv)
@@ -219,7 +243,10 @@ def main(argv: list[str] | None = None) -> int:
         except (IndexError, ValueError) as err:
             print(f"odometry_probe: {err}", file=sys.stderr)
             return 2
-    table = report(probe(odo, reader, labels, args.every, planner, motion_reader), reader, labels)
+    rows = probe(odo, reader, labels, args.every, planner, motion_reader)
+    table = report(rows, reader, labels)
+    if args.scatter:
+        scatter(rows, reader, args.scatter, "motion reader" if motion_reader is not None else "correlation")
     print(markdown(table))
     if args.json:
         args.json.write_text(json.dumps(table, indent=1) + "\n")

@@ -109,6 +109,8 @@ def test_evaluate_and_probe_read_the_status(small_world, checkpoints, plus_and_r
     assert evaluate(["--checkpoint", str(checkpoints["tiny"]), *data, "--read-status", reader]) == 2
     assert "does not read the ego status" in capsys.readouterr().err
     table = tmp_path / "probe.json"
-    assert probe([*data, "--reader", reader, "--json", str(table)]) == 0
+    picture = tmp_path / "speeds.png"
+    assert probe([*data, "--reader", reader, "--json", str(table), "--scatter", str(picture)]) == 0
     assert np.isfinite(json.loads(table.read_text())["all"]["err_median"])
+    assert picture.stat().st_size > 10_000
     assert probe([*data, "--reader", str(checkpoints["ad_mlp"])]) == 2
