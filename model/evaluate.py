@@ -345,8 +345,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"--read-status: {err}", file=sys.stderr)
             return 2
     labels = load_labels(reader)
-    name = model.cfg.name + (" (status read)" if args.read_status else "")
-    name += " (blank cameras)" if args.blank_cameras else ""
+    name = model.cfg.name + (" (blank cameras)" if args.blank_cameras else "")
     predictions = {CV: constant_velocity(labels["ego_history"], labels["ego_status"])}
     if args.ad_mlp:
         baseline, _ = load_model(args.ad_mlp)

@@ -12,6 +12,8 @@ stream still carries one tensor. The first frame of a stream has no reading: it 
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import torch
 from torch import Tensor, nn
 
@@ -24,7 +26,7 @@ KEYFRAME_S = KEY_STEP * DT  # s between keyframes: the reading's time base
 
 
 class ReadStatusPlanner(nn.Module):
-    def __init__(self, planner: Planner, reader: MotionReader, accel: bool = True):
+    def __init__(self, planner: Planner, reader: MotionReader, accel: bool = True, name: str | None = None):
         super().__init__()
         if not planner.cfg.use_ego_status:
             raise ValueError("the planner does not read the ego status: train it with --ego-status")
@@ -32,7 +34,14 @@ class ReadStatusPlanner(nn.Module):
             grids = f"{tuple(reader.cfg.bev_size)} against {tuple(planner.cfg.bev_size)}"
             raise ValueError(f"the reader's BEV grid is not the planner's: {grids}")
         self.planner, self.reader, self.accel = planner, reader, accel
-        self.cfg = planner.cfg
+        # what the outside sees (the ONNX graph, the manifest, the reports): a camera-only planner
+        name = name or f"{planner.cfg.name.rstrip('+')}_read"
+        self.cfg = replace(planner.cfg, name=name, use_ego_status=False)
+
+    @property
+    def odometry(self) -> MotionReader:
+        """What reads the motion: the exported graph returns ``ego_motion``, as an odometry planner's."""
+        return self.reader
 
     @property
     def state_shape(self) -> tuple[int, int, int]:

@@ -105,7 +105,7 @@ def test_evaluate_and_probe_read_the_status(small_world, checkpoints, plus_and_r
     report = json.loads(out.read_text())
     assert report["read_status"] == {"reader": reader, "accel": True}
     assert report["odometry"]["frames"] > 0  # the reading is scored against the ego's track
-    assert "tiny+ (status read)" in capsys.readouterr().out
+    assert "tiny_read," in capsys.readouterr().out
     assert evaluate(["--checkpoint", str(checkpoints["tiny"]), *data, "--read-status", reader]) == 2
     assert "does not read the ego status" in capsys.readouterr().err
     table = tmp_path / "probe.json"
@@ -114,3 +114,20 @@ def test_evaluate_and_probe_read_the_status(small_world, checkpoints, plus_and_r
     assert np.isfinite(json.loads(table.read_text())["all"]["err_median"])
     assert picture.stat().st_size > 10_000
     assert probe([*data, "--reader", str(checkpoints["ad_mlp"])]) == 2
+
+
+def test_export_writes_a_camera_only_graph(plus_and_reader, tmp_path):
+    from export.read_status import main as export_read
+
+    plus, reader = (str(p) for p in plus_and_reader)
+    out = tmp_path / "tiny_read"
+    assert export_read(["--planner", plus, "--reader", reader, "--out", str(out)]) == 0
+    manifest = json.loads((out / "manifest.json").read_text())
+    names = [t["name"] for t in manifest["inputs"]]
+    assert names == ["images", "ego2img", "command", "prev_bev", "has_prev"]  # no ego status
+    assert "ego_motion" in [t["name"] for t in manifest["outputs"]]
+    assert manifest["name"] == "tiny_read" and manifest["uses_ego_status"] is False
+    assert max(manifest["export"]["parity"].values()) < 1e-3
+    assert set(manifest["files"]) == {"planner.onnx", "reader.pt"}
+    assert load_reader(out / "reader.pt").cfg.bev_size == (20, 10)
+    assert export_read(["--planner", plus, "--reader", plus, "--out", str(tmp_path / "bad")]) == 2

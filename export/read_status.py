@@ -1,0 +1,68 @@
+"""Ship a camera-only planner made of a status planner and the motion reader (``model/read_status.py``):
+``python -m export.read_status --planner artifacts/tiny_plus/checkpoint.pt --reader RUN/checkpoint.pt
+--out artifacts/tiny_read``.
+
+Writes ``planner.onnx`` with the camera-only contract of DESIGN §6 (no ``ego_status`` input; the
+stream state carries the planner's BEV, the ground map and the speed read; ``ego_motion`` out, as
+an odometry planner's), checked against PyTorch as ``python -m export`` checks a planner, the
+reader's checkpoint (``reader.pt``, without its optimiser) and ``manifest.json``, which names the
+status planner it wraps. ``/plan?model=tiny_read`` then needs nothing new.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import torch
+
+from export.__main__ import PLANNER, evaluation_summary
+from export.exporter import OPT_LEVELS, PARITY_TOL_M, check_parity, export_checked, export_onnx
+from export.manifest import build_manifest, sha256, write_manifest
+from model.checkpoint import atomic_save, load_model
+from model.motion_reader import load_reader
+from model.read_status import ReadStatusPlanner
+
+READER = "reader.pt"
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m export.read_status", description=__doc__.split("\n")[0])
+    p.add_argument("--planner", required=True, help="a planner trained with the ego status (--ego-status)")
+    p.add_argument("--reader", required=True, help="a motion reader (python -m model.train_motion)")
+    p.add_argument("--out", required=True, help="the model folder, e.g. artifacts/tiny_read")
+    p.add_argument("--no-accel", action="store_true", help="plan with no acceleration")
+    p.add_argument("--opt-level", choices=[lv for lv in OPT_LEVELS if lv != "disable"], default="extended")
+    args = p.parse_args(argv)
+    try:
+        planner, state = load_model(args.planner)
+        model = ReadStatusPlanner(planner.eval(), load_reader(args.reader), accel=not args.no_accel).eval()
+    except (FileNotFoundError, ValueError, KeyError) as err:
+        print(f"export.read_status: {err}", file=sys.stderr)
+        return 2
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    reader_state = torch.load(args.reader, map_location="cpu", weights_only=False)
+    slim = {k: reader_state[k] for k in ("arch", "config", "model", "step")}
+    atomic_save(slim, out / READER)
+    try:
+        diffs = export_checked(lambda f: export_onnx(model, f), lambda f: check_parity(model, f),
+                               out / PLANNER, args.opt_level)  # fmt: skip
+    except ValueError as err:
+        print(f"parity check failed: {err}", file=sys.stderr)
+        return 1
+    manifest = build_manifest(model, out, [PLANNER, READER], state, evaluation_summary(out, model.cfg.name))
+    manifest["export"] = {"opt_level": args.opt_level, "parity_tol_m": PARITY_TOL_M, "parity": diffs}
+    manifest["read_status"] = {
+        "planner": str(args.planner), "planner_sha256": sha256(args.planner), "accel": not args.no_accel,
+        "reader_step": slim["step"],
+    }  # fmt: skip
+    write_manifest(out, manifest)
+    worst = max(v for k, v in diffs.items() if k.endswith("trajectory"))
+    print(f"{out / PLANNER}: {manifest['version']}, parity {worst:.1e} m (at most {PARITY_TOL_M} m)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
