@@ -32,12 +32,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--planner", required=True, help="a planner trained with the ego status (--ego-status)")
     p.add_argument("--reader", required=True, help="a motion reader (python -m model.train_motion)")
     p.add_argument("--out", required=True, help="the model folder, e.g. artifacts/tiny_read")
-    p.add_argument("--no-accel", action="store_true", help="plan with no acceleration")
+    p.add_argument("--accel", action="store_true", help="the difference of two readings as the acceleration")
     p.add_argument("--opt-level", choices=[lv for lv in OPT_LEVELS if lv != "disable"], default="extended")
     args = p.parse_args(argv)
     try:
         planner, state = load_model(args.planner)
-        model = ReadStatusPlanner(planner.eval(), load_reader(args.reader), accel=not args.no_accel).eval()
+        model = ReadStatusPlanner(planner.eval(), load_reader(args.reader), accel=args.accel).eval()
     except (FileNotFoundError, ValueError, KeyError) as err:
         print(f"export.read_status: {err}", file=sys.stderr)
         return 2
@@ -55,7 +55,7 @@ def main(argv: list[str] | None = None) -> int:
     manifest = build_manifest(model, out, [PLANNER, READER], state, evaluation_summary(out, model.cfg.name))
     manifest["export"] = {"opt_level": args.opt_level, "parity_tol_m": PARITY_TOL_M, "parity": diffs}
     manifest["read_status"] = {
-        "planner": str(args.planner), "planner_sha256": sha256(args.planner), "accel": not args.no_accel,
+        "planner": str(args.planner), "planner_sha256": sha256(args.planner), "accel": args.accel,
         "reader_step": slim["step"],
     }  # fmt: skip
     write_manifest(out, manifest)

@@ -316,7 +316,7 @@ def main(argv: list[str] | None = None) -> int:
                    help="a stage-2 (DiMA) checkpoint: the branch whose plan is scored")  # fmt: skip
     p.add_argument("--read-status", metavar="READER",
                    help="a motion reader's checkpoint: a status planner plans on what it reads")  # fmt: skip
-    p.add_argument("--no-read-accel", action="store_true", help="with --read-status: no acceleration")
+    p.add_argument("--read-accel", action="store_true", help="with --read-status: readings' difference")
     p.add_argument("--json", help="write the results here")
     p.add_argument("--markdown", help="write the tables here (they are printed either way)")
     args = p.parse_args(argv)
@@ -340,7 +340,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     if args.read_status:
         try:
-            model = ReadStatusPlanner(model, load_reader(args.read_status), accel=not args.no_read_accel)
+            model = ReadStatusPlanner(model, load_reader(args.read_status), accel=args.read_accel)
         except (FileNotFoundError, ValueError) as err:
             print(f"--read-status: {err}", file=sys.stderr)
             return 2
@@ -367,7 +367,7 @@ def main(argv: list[str] | None = None) -> int:
     perception = meter.summary()
     report = {
         "model": model.cfg.name, "checkpoint": str(args.checkpoint), "step": state.get("step"),
-        "read_status": args.read_status and {"reader": args.read_status, "accel": not args.no_read_accel},
+        "read_status": args.read_status and {"reader": args.read_status, "accel": args.read_accel},
         "split": args.split, "blank_cameras": args.blank_cameras, "image_size": list(reader.image_size),
         "results": results, "perception": perception, "odometry": odometry_errors(motion, labels),
         "per_frame": frames,

@@ -35,7 +35,10 @@ def planner_forward(
         with torch.no_grad():
             prev_bev = core.lift_bev(batch["prev_images"], batch["ego2img"])
         has_prev = keep * batch["has_prev"]
-    out = model(batch["images"], batch["ego2img"], batch["command"], batch["ego_status"], prev_bev, has_prev)
+    status = batch["ego_status"]
+    if "read_status" in batch:  # read off the previous frame (model.read_status): gone when it is
+        status = batch["read_status"] * (has_prev if has_prev is not None else 0.0 * status[:, 0]).view(-1, 1)
+    out = model(batch["images"], batch["ego2img"], batch["command"], status, prev_bev, has_prev)
     return out, has_prev if has_prev is not None else torch.zeros(b)
 
 

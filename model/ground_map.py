@@ -10,6 +10,9 @@ into BEV cells (k x k ground cells per BEV cell as channels), so a stream carrie
 
 from __future__ import annotations
 
+from pathlib import Path
+
+import numpy as np
 import torch
 from torch import Tensor, nn
 
@@ -63,3 +66,33 @@ class GroundMap(nn.Module):
         level = (sampled * seen).sum(1) / views.clamp(min=1.0)
         ground = torch.stack([level, views], 1).reshape(b, CHANNELS, self.gx, self.gy)
         return pack(ground, self.k)
+
+
+def map_cache(data: str | Path, mapper: GroundMap, split: str) -> Path:
+    """Where a split's ground maps are kept: ``<data>/ground-<nx>x<ny>-<res>m/<split>.npy``."""
+    nx, ny = mapper.gx // mapper.k, mapper.gy // mapper.k
+    return Path(data) / f"ground-{nx}x{ny}-{mapper.res}m" / f"{split}.npy"
+
+
+@torch.no_grad()
+def split_maps(reader, mapper: GroundMap, cache: Path, batch: int = 32) -> np.ndarray:
+    """Every frame's unpacked ground map [N, 2, gx, gy] (float16) of a ``WorldReader``'s split,
+    from ``cache`` or computed there once (they have no weights before them)."""
+    from tqdm import tqdm
+
+    if cache.exists():
+        maps = np.load(cache, mmap_mode="r")
+        if len(maps) == len(reader) and maps.shape[2:] == (mapper.gx, mapper.gy):
+            return maps
+    maps = np.zeros((len(reader), CHANNELS, mapper.gx, mapper.gy), np.float16)
+    for s in tqdm(range(0, len(reader), batch), unit="batch", desc=f"ground maps ({cache.stem})"):
+        idx = list(range(s, min(len(reader), s + batch)))
+        images = np.stack([reader[i]["images"] for i in idx]).transpose(0, 1, 4, 2, 3)  # [B, 6, 3, H, W]
+        ego2img = np.stack([reader.labels(i)["ego2img"] for i in idx])
+        packed = mapper(torch.from_numpy(np.ascontiguousarray(images)), torch.from_numpy(ego2img))
+        maps[idx] = unpack(packed, mapper.k).numpy()
+    cache.parent.mkdir(parents=True, exist_ok=True)
+    tmp = cache.with_suffix(".tmp.npy")
+    np.save(tmp, maps)
+    tmp.replace(cache)
+    return maps

@@ -4,21 +4,29 @@ cameras by the motion reader instead of given (``model.evaluate --read-status RE
 The status planner (``--ego-status``, the paper's "+" variant) plans far closer to the expert than
 the camera-only ones, which misread their own speed. ``ReadStatusPlanner`` keeps its network and
 feeds it, each frame, the speed and yaw rate the motion reader reads over the last keyframe (its
-arc length and yaw change / 0.5 s) and, where two readings stand in a row, the acceleration
-between them. It has the camera-only planner's interface: the status it is passed is ignored,
-and its stream state carries the planner's own, this frame's ground map and the speed read, so a
-stream still carries one tensor. The first frame of a stream has no reading: it plans at rest.
+arc length and yaw change / 0.5 s) and no acceleration (``accel=True``: the difference of two
+readings in a row, which measured worse: the difference of two errors is a large one). A status
+planner trained on the true status is brittle to the reading's errors; ``model.train
+--read-status`` trains it on the readings instead (``split_readings``), withheld with the
+previous frame, so it learns how far to trust them and what to do without one (a stream's first
+frame). It has the camera-only planner's interface: the status it is passed is ignored, and its
+stream state carries the planner's own, this frame's ground map and the speed read, so a stream
+still carries one tensor.
 """
 
 from __future__ import annotations
 
 from dataclasses import replace
+from pathlib import Path
 
+import numpy as np
 import torch
 from torch import Tensor, nn
 
+from model.ground_map import map_cache, split_maps
 from model.motion_reader import MotionReader
 from model.planner import Planner
+from model.world.reader import WorldReader
 from model.world.scenes import KEY_STEP
 from model.world.traffic import DT
 
@@ -26,7 +34,7 @@ KEYFRAME_S = KEY_STEP * DT  # s between keyframes: the reading's time base
 
 
 class ReadStatusPlanner(nn.Module):
-    def __init__(self, planner: Planner, reader: MotionReader, accel: bool = True, name: str | None = None):
+    def __init__(self, planner: Planner, reader: MotionReader, accel: bool = False, name: str | None = None):
         super().__init__()
         if not planner.cfg.use_ego_status:
             raise ValueError("the planner does not read the ego status: train it with --ego-status")
@@ -75,3 +83,20 @@ class ReadStatusPlanner(nn.Module):
         planes = planes.expand(-1, -1, *ground.shape[-2:])
         state = torch.cat([out["bev_state"], ground, planes], 1)  # [B, c + g + 2, nx, ny]
         return out | {"bev_state": state, "ego_motion": motion, "ego_status_read": status}
+
+
+@torch.no_grad()
+def split_readings(reader: MotionReader, data: str | Path, split: str, batch: int = 128) -> np.ndarray:
+    """The status the reader reads for every frame of a split [N, 3] (speed, 0, yaw rate; zero for
+    a scene's first frame), as ``ReadStatusPlanner(accel=False)`` feeds it: what ``model.train
+    --read-status`` trains a status planner on, so that it learns the reading's errors."""
+    frames = WorldReader(data, split)
+    maps = split_maps(frames, reader.ground, map_cache(data, reader.ground, split))
+    out = np.zeros((len(frames), 3), np.float32)
+    cur = np.flatnonzero(frames.prev_index >= 0)
+    for s in range(0, len(cur), batch):
+        i = cur[s : s + batch]
+        this, prev = (torch.from_numpy(maps[j].astype(np.float32)) for j in (i, frames.prev_index[i]))
+        motion = reader.read(this, prev).numpy() / KEYFRAME_S  # [b, 2]: m/s, rad/s
+        out[i, 0], out[i, 2] = motion[:, 0], motion[:, 1]
+    return out

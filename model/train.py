@@ -25,7 +25,9 @@ from model.checkpoint import Config, build, config_from, load_model, save_checkp
 from model.config import CONFIGS, PlannerConfig
 from model.data import WorldDataset, collate
 from model.families import family_of
+from model.motion_reader import load_reader
 from model.planner import upgrade_state_dict
+from model.read_status import split_readings
 
 MODELS: dict[str, Config] = {**CONFIGS, "ad_mlp": ADMLPConfig()}
 __all__ = ["load_model", "main"]
@@ -171,6 +173,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--checkpoint-minutes", type=float, default=5.0)
     p.add_argument("--ego-status", action="store_true", help="the paper's '+' variant")
     p.add_argument("--odometry", action="store_true", help="with the visual odometry (model/odometry.py)")
+    p.add_argument("--read-status", metavar="READER",
+                   help="with --ego-status: train on the status a motion reader reads")  # fmt: skip
     p.add_argument("--resume", action="store_true")
     p.add_argument("--init-from", metavar="CKPT", help="a fine-tune: start from the weights shared with CKPT")
     p.add_argument("--minutes", type=float, default=None, help="stop (with a checkpoint) after this long")
@@ -187,6 +191,9 @@ def main(argv: list[str] | None = None) -> int:
     cfg = MODELS[args.config]
     if (args.ego_status or args.odometry) and not isinstance(cfg, PlannerConfig):
         print("--ego-status and --odometry are for the planners, not AD-MLP", file=sys.stderr)
+        return 2
+    if args.read_status and not args.ego_status:
+        print("--read-status replaces the ego status: it needs --ego-status", file=sys.stderr)
         return 2
     try:
         data = WorldDataset(args.data, "train", with_images=family_of(cfg).with_images)
@@ -214,6 +221,13 @@ def main(argv: list[str] | None = None) -> int:
         sched.load_state_dict(state["scheduler"])
         torch.set_rng_state(state["rng"])
         step = state["step"]
+    read = None
+    if args.read_status:
+        try:
+            read = torch.from_numpy(split_readings(load_reader(args.read_status), args.data, "train"))
+        except (FileNotFoundError, ValueError) as err:
+            print(f"--read-status: {err}", file=sys.stderr)
+            return 2
     ddp = torch.nn.parallel.DistributedDataParallel(model) if distributed else model
     per_epoch = len(data) // (args.batch_size * (dist.get_world_size() if distributed else 1))
     if per_epoch == 0:
@@ -231,6 +245,8 @@ def main(argv: list[str] | None = None) -> int:
     while step < book.stop_at:
         epoch = step // per_epoch
         for batch in epoch_loader(epoch, 0 if distributed else step % per_epoch):
+            if read is not None:  # withheld with the previous frame it was read against (planner_forward)
+                batch["read_status"] = read[batch["index"]]
             batch = {k: v.to(args.device) for k, v in batch.items()}
             gen.manual_seed((args.seed * 1009 + rank) * 1_000_003 + step)
             losses = train_step(ddp, crit, batch, cfg, gen)

@@ -14,42 +14,18 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 
 import numpy as np
 import torch
 import torch.nn.functional as F
-from tqdm import tqdm
 
 from model.checkpoint import atomic_save
 from model.config import CONFIGS
-from model.evaluate import load_labels
-from model.ground_map import GroundMap, unpack
+from model.ground_map import map_cache, split_maps
 from model.motion_reader import ARCH, YAW_SCALE, MotionReader, MotionReaderConfig
 from model.odometry import motion_target
 from model.train import StepLog, build_optimizer, start_run
 from model.world.reader import WorldReader
-
-
-def ground_maps(reader: WorldReader, mapper: GroundMap, cache: Path, batch: int = 32) -> np.ndarray:
-    """Every frame's unpacked ground map [N, 2, gx, gy] (float16), from ``cache`` or computed there."""
-    if cache.exists():
-        maps = np.load(cache, mmap_mode="r")
-        if len(maps) == len(reader) and maps.shape[2:] == (mapper.gx, mapper.gy):
-            return maps
-    ego2img = load_labels(reader)["ego2img"]
-    maps = np.zeros((len(reader), 2, mapper.gx, mapper.gy), np.float16)
-    with torch.no_grad():
-        for s in tqdm(range(0, len(reader), batch), unit="batch", desc=f"ground maps ({cache.parent.name})"):
-            idx = list(range(s, min(len(reader), s + batch)))
-            images = np.stack([reader[i]["images"] for i in idx]).transpose(0, 1, 4, 2, 3)  # [B, 6, 3, H, W]
-            packed = mapper(torch.from_numpy(np.ascontiguousarray(images)), torch.from_numpy(ego2img[idx]))
-            maps[idx] = unpack(packed, mapper.k).numpy()
-    cache.parent.mkdir(parents=True, exist_ok=True)
-    tmp = cache.with_suffix(".tmp.npy")
-    np.save(tmp, maps)
-    tmp.replace(cache)
-    return maps
 
 
 def motion_pairs(reader: WorldReader) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -117,8 +93,7 @@ def main(argv: list[str] | None = None) -> int:
         opt.load_state_dict(state["optimizer"])
         sched.load_state_dict(state["scheduler"])
         step = state["step"]
-    grid = f"{cfg.bev_size[0]}x{cfg.bev_size[1]}"
-    maps = ground_maps(data, model.ground, Path(args.data) / f"ground-{grid}-{cfg.ground_res}m" / "train.npy")
+    maps = split_maps(data, model.ground, map_cache(args.data, model.ground, "train"))
     cur_i, prev_i, targets = motion_pairs(data)
     log = StepLog(args, out_dir, step, 0, False, desc="motion reader")
     model.train()

@@ -65,7 +65,7 @@ def test_the_status_planner_plans_on_the_status_read(plus_and_reader):
     plus, reader_path = plus_and_reader
     planner = load_model(plus)[0].eval()
     reader = load_reader(reader_path)
-    model = ReadStatusPlanner(planner, reader).eval()
+    model = ReadStatusPlanner(planner, reader, accel=True).eval()
     torch.manual_seed(0)
     frames = [torch.randint(0, 255, (1, 6, 3, 32, 48), dtype=torch.uint8) for _ in range(3)]
     ego2img = torch.from_numpy(CameraRig.build(32, 48).ego2img[None]).float()
@@ -103,7 +103,7 @@ def test_evaluate_and_probe_read_the_status(small_world, checkpoints, plus_and_r
     data = ["--data", str(small_world)]
     assert evaluate(["--checkpoint", plus, *data, "--read-status", reader, "--json", str(out)]) == 0
     report = json.loads(out.read_text())
-    assert report["read_status"] == {"reader": reader, "accel": True}
+    assert report["read_status"] == {"reader": reader, "accel": False}
     assert report["odometry"]["frames"] > 0  # the reading is scored against the ego's track
     assert "tiny_read," in capsys.readouterr().out
     assert evaluate(["--checkpoint", str(checkpoints["tiny"]), *data, "--read-status", reader]) == 2
@@ -131,3 +131,37 @@ def test_export_writes_a_camera_only_graph(plus_and_reader, tmp_path):
     assert set(manifest["files"]) == {"planner.onnx", "reader.pt"}
     assert load_reader(out / "reader.pt").cfg.bev_size == (20, 10)
     assert export_read(["--planner", plus, "--reader", plus, "--out", str(tmp_path / "bad")]) == 2
+
+
+def test_a_status_read_off_the_previous_frame_goes_with_it(small_world):
+    from dataclasses import replace
+
+    from model.config import TINY
+    from model.data import WorldDataset, collate
+    from model.families import planner_forward
+    from model.planner import Planner
+
+    batch = collate([WorldDataset(str(small_world), "train")[i] for i in (1, 2)])
+    batch["read_status"] = torch.tensor([[4.0, 0.0, 0.1], [6.0, 0.0, -0.1]])
+    torch.manual_seed(0)
+    cfg = replace(TINY, image_size=(32, 48), use_ego_status=True)
+    model = Planner(cfg).eval()
+    with torch.no_grad():
+        for drop, status in ((1.0, torch.zeros(2, 3)), (0.0, batch["read_status"])):
+            out, used = planner_forward(model, batch, replace(cfg, prev_bev_drop=drop), torch.Generator())
+            prev = model.lift_bev(batch["prev_images"], batch["ego2img"])
+            want = model(batch["images"], batch["ego2img"], batch["command"], status, prev, used)
+            torch.testing.assert_close(out["trajectory"], want["trajectory"])
+            assert used.tolist() == ([0.0, 0.0] if drop else batch["has_prev"].tolist())
+
+
+def test_train_on_the_status_read(small_world, plus_and_reader, tmp_path, capsys):
+    from model.train import main as train
+
+    reader = str(plus_and_reader[1])
+    base = ["--config", "tiny", "--data", str(small_world), "--batch-size", "4", "--workers", "0",
+            "--steps", "2"]  # fmt: skip
+    assert train([*base, "--ego-status", "--read-status", reader, "--out", str(tmp_path / "a")]) == 0
+    assert load_model(tmp_path / "a" / "checkpoint.pt")[0].cfg.use_ego_status
+    assert train([*base, "--read-status", reader, "--out", str(tmp_path / "b")]) == 2
+    assert "needs --ego-status" in capsys.readouterr().err
