@@ -8,7 +8,7 @@ STAMP  := $(VENV)/.installed-$(subst $(comma),-,$(EXTRAS))
 NUSC_STAMP := $(VENV)/.installed-nuscenes
 
 .PHONY: install test lint serve data preview bench-world train-tiny train-base train-ad_mlp \
-        ship-ad_mlp train-motion ship-tiny_read results latency bench-service profile-service loadtest fuzz clean train-mllm train-mllm-base ship-mllm loadtest-dual bench-mllm smollm2 export-mllm bench-ask loadtest-ask  # ship-% is a pattern rule: make skips those for .PHONY names
+        ship-ad_mlp train-motion train-tiny_read ship-tiny_read results latency bench-service profile-service loadtest fuzz clean train-mllm train-mllm-base ship-mllm loadtest-dual bench-mllm smollm2 export-mllm bench-ask loadtest-ask  # ship-% is a pattern rule: make skips those for .PHONY names
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -141,19 +141,24 @@ ship-dima-%: $(STAMP)
 		--json artifacts/dima_$*/compare.json --markdown artifacts/dima_$*/compare.md
 
 # The motion reader (docs/planner.md): a CNN that reads the ego's motion off two frames' ground
-# maps (about 21 minutes on one core), and tiny_read, the shipped tiny+ planning on what it reads:
-# a camera-only planner, exported as any planner (export.read_status)
+# maps (21 minutes on one core); tiny_read, tiny+ fine-tuned on what it reads (27 minutes): a
+# camera-only planner, exported with the camera-only contract (export.read_status)
 train-motion: $(STAMP)
 	$(PY) -m model.train_motion --data $(DATA) --out $(RUNS)/motion $(RESUME)
 
+train-tiny_read: $(STAMP)
+	$(PY) -m model.train --config tiny --ego-status --read-status $(RUNS)/motion/checkpoint.pt \
+		--init-from artifacts/tiny_plus/checkpoint.pt --data $(DATA) --out $(RUNS)/tiny_read --steps 2000 \
+		--lr 3e-4 --workers 1 $(RESUME)
+
 ship-tiny_read: $(STAMP)
-	mkdir -p artifacts/tiny_read
-	$(PY) -m model.evaluate --checkpoint artifacts/tiny_plus/checkpoint.pt --read-status $(RUNS)/motion/checkpoint.pt \
+	$(PY) -m model.checkpoint $(RUNS)/tiny_read/checkpoint.pt artifacts/tiny_read/checkpoint.pt
+	$(PY) -m model.evaluate --checkpoint artifacts/tiny_read/checkpoint.pt --read-status $(RUNS)/motion/checkpoint.pt \
 		--data $(DATA) --ad-mlp artifacts/ad_mlp/checkpoint.pt --json artifacts/tiny_read/eval.json \
 		--markdown artifacts/tiny_read/eval.md
-	$(PY) -m model.evaluate --checkpoint artifacts/tiny_plus/checkpoint.pt --read-status $(RUNS)/motion/checkpoint.pt \
+	$(PY) -m model.evaluate --checkpoint artifacts/tiny_read/checkpoint.pt --read-status $(RUNS)/motion/checkpoint.pt \
 		--data $(DATA) --blank-cameras --json artifacts/tiny_read/eval_blank.json --markdown artifacts/tiny_read/eval_blank.md
-	$(PY) -m export.read_status --planner artifacts/tiny_plus/checkpoint.pt --reader $(RUNS)/motion/checkpoint.pt \
+	$(PY) -m export.read_status --planner artifacts/tiny_read/checkpoint.pt --reader $(RUNS)/motion/checkpoint.pt \
 		--out artifacts/tiny_read
 
 # the MLLM for /ask without torch: artifacts/mllm_tiny/mllm/ (checked against PyTorch), its speed
