@@ -33,6 +33,18 @@ def evaluation_summary(folder: Path, name: str) -> dict | None:
             **{p: row[p][name] for p in ("standard", "vad") if name in row[p]}}  # fmt: skip
 
 
+def export_folder(planner, out: Path, state: dict, opt_level: str, extra_files: tuple[str, ...] = ()) -> dict:
+    """``planner.onnx`` into ``out``, parity-checked before and after ONNX Runtime's offline
+    optimisation (ValueError when off), and the folder's manifest with the export's figures, not
+    yet written (a caller may add to it)."""
+    diffs = export_checked(lambda p: export_onnx(planner, p), lambda p: check_parity(planner, p),
+                           out / PLANNER, opt_level)  # fmt: skip
+    summary = evaluation_summary(out, planner.cfg.name)
+    manifest = build_manifest(planner, out, [PLANNER, *extra_files], state, summary)
+    manifest["export"] = {"opt_level": opt_level, "parity_tol_m": PARITY_TOL_M, "parity": diffs}
+    return manifest
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m export", description=__doc__.split("\n")[0])
     p.add_argument("--checkpoint", required=True, help="a planner checkpoint (model.train or a slim copy)")
@@ -50,15 +62,12 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     try:
-        diffs = export_checked(lambda p: export_onnx(planner, p), lambda p: check_parity(planner, p),
-                               out / PLANNER, args.opt_level)  # fmt: skip
+        manifest = export_folder(planner, out, state, args.opt_level)
     except ValueError as err:
         print(f"parity check failed: {err}", file=sys.stderr)
         return 1
-    manifest = build_manifest(planner, out, [PLANNER], state, evaluation_summary(out, planner.cfg.name))
-    manifest["export"] = {"opt_level": args.opt_level, "parity_tol_m": PARITY_TOL_M, "parity": diffs}
     write_manifest(out, manifest)
-    worst = max(v for k, v in diffs.items() if k.endswith("trajectory"))
+    worst = max(v for k, v in manifest["export"]["parity"].items() if k.endswith("trajectory"))
     print(f"{out / PLANNER}: {manifest['version']}, trajectory parity {worst:.1e} m "
           f"(tolerance {PARITY_TOL_M} m)")  # fmt: skip
     return 0

@@ -17,9 +17,9 @@ from pathlib import Path
 
 import torch
 
-from export.__main__ import PLANNER, evaluation_summary
-from export.exporter import OPT_LEVELS, PARITY_TOL_M, check_parity, export_checked, export_onnx
-from export.manifest import build_manifest, sha256, write_manifest
+from export.__main__ import PLANNER, export_folder
+from export.exporter import OPT_LEVELS, PARITY_TOL_M
+from export.manifest import sha256, write_manifest
 from model.checkpoint import atomic_save, load_model
 from model.motion_reader import load_reader
 from model.read_status import ReadStatusPlanner
@@ -47,19 +47,16 @@ def main(argv: list[str] | None = None) -> int:
     slim = {k: reader_state[k] for k in ("arch", "config", "model", "step")}
     atomic_save(slim, out / READER)
     try:
-        diffs = export_checked(lambda f: export_onnx(model, f), lambda f: check_parity(model, f),
-                               out / PLANNER, args.opt_level)  # fmt: skip
+        manifest = export_folder(model, out, state, args.opt_level, (READER,))
     except ValueError as err:
         print(f"parity check failed: {err}", file=sys.stderr)
         return 1
-    manifest = build_manifest(model, out, [PLANNER, READER], state, evaluation_summary(out, model.cfg.name))
-    manifest["export"] = {"opt_level": args.opt_level, "parity_tol_m": PARITY_TOL_M, "parity": diffs}
     manifest["read_status"] = {
         "planner": str(args.planner), "planner_sha256": sha256(args.planner), "accel": args.accel,
         "reader_step": slim["step"],
     }  # fmt: skip
     write_manifest(out, manifest)
-    worst = max(v for k, v in diffs.items() if k.endswith("trajectory"))
+    worst = max(v for k, v in manifest["export"]["parity"].items() if k.endswith("trajectory"))
     print(f"{out / PLANNER}: {manifest['version']}, parity {worst:.1e} m (at most {PARITY_TOL_M} m)")
     return 0
 
