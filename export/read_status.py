@@ -21,7 +21,7 @@ from export.__main__ import PLANNER, export_folder
 from export.exporter import OPT_LEVELS, PARITY_TOL_M
 from export.manifest import sha256, write_manifest
 from model.checkpoint import atomic_save, load_model
-from model.motion_reader import load_reader
+from model.motion_reader import reader_checkpoint, reader_from_state
 from model.read_status import ReadStatusPlanner
 
 READER = "reader.pt"
@@ -37,15 +37,15 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     try:
         planner, state = load_model(args.planner)
-        model = ReadStatusPlanner(planner.eval(), load_reader(args.reader), accel=args.accel).eval()
+        reader_state = torch.load(args.reader, map_location="cpu", weights_only=False)
+        reader = reader_from_state(reader_state, args.reader)
+        model = ReadStatusPlanner(planner.eval(), reader, accel=args.accel).eval()
     except (FileNotFoundError, ValueError, KeyError) as err:
         print(f"export.read_status: {err}", file=sys.stderr)
         return 2
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    reader_state = torch.load(args.reader, map_location="cpu", weights_only=False)
-    slim = {k: reader_state[k] for k in ("arch", "config", "model", "step")}
-    atomic_save(slim, out / READER)
+    atomic_save(reader_checkpoint(reader, reader_state["step"]), out / READER)  # without the optimiser
     try:
         manifest = export_folder(model, out, state, args.opt_level, (READER,))
     except ValueError as err:
@@ -53,7 +53,7 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     manifest["read_status"] = {
         "planner": str(args.planner), "planner_sha256": sha256(args.planner), "accel": args.accel,
-        "reader_step": slim["step"],
+        "reader_step": reader_state["step"],
     }  # fmt: skip
     write_manifest(out, manifest)
     worst = max(v for k, v in manifest["export"]["parity"].items() if k.endswith("trajectory"))

@@ -35,11 +35,12 @@ def planner_forward(
         with torch.no_grad():
             prev_bev = core.lift_bev(batch["prev_images"], batch["ego2img"])
         has_prev = keep * batch["has_prev"]
+    prev_used = has_prev if has_prev is not None else torch.zeros(b, device=batch["images"].device)
     status = batch["ego_status"]
     if "read_status" in batch:  # read off the previous frame (model.read_status): gone when it is
-        status = batch["read_status"] * (has_prev if has_prev is not None else 0.0 * status[:, 0]).view(-1, 1)
+        status = batch["read_status"] * prev_used.view(-1, 1)
     out = model(batch["images"], batch["ego2img"], batch["command"], status, prev_bev, has_prev)
-    return out, has_prev if has_prev is not None else torch.zeros(b)
+    return out, prev_used
 
 
 def planner_step(

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import torch
 from torch import Tensor, nn
+from tqdm import tqdm
 
 from model.projection import sample_in_views
 from model.world.labels import RANGE_X, RANGE_Y  # the BEV range; the ground map covers the same
@@ -78,8 +79,6 @@ def map_cache(data: str | Path, mapper: GroundMap, split: str) -> Path:
 def split_maps(reader, mapper: GroundMap, cache: Path, batch: int = 32) -> np.ndarray:
     """Every frame's unpacked ground map [N, 2, gx, gy] (float16) of a ``WorldReader``'s split,
     from ``cache`` or computed there once (they have no weights before them)."""
-    from tqdm import tqdm
-
     if cache.exists():
         maps = np.load(cache, mmap_mode="r")
         if len(maps) == len(reader) and maps.shape[2:] == (mapper.gx, mapper.gy):

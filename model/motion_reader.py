@@ -77,11 +77,19 @@ class MotionReader(nn.Module):
         return motion * has_prev.float().view(-1, 1)
 
 
-def load_reader(path: str | Path) -> MotionReader:
-    """A trained reader, in eval mode; a clear error for a checkpoint of anything else."""
-    state = torch.load(path, map_location="cpu", weights_only=False)
+def reader_checkpoint(reader: MotionReader, step: int) -> dict:
+    """A reader's slim checkpoint (config, weights, step); training adds its optimiser's state."""
+    return {"arch": ARCH, "config": reader.cfg.to_dict(), "model": reader.state_dict(), "step": step}
+
+
+def reader_from_state(state: dict, source: str | Path = "the checkpoint") -> MotionReader:
+    """The reader a checkpoint holds, in eval mode; a clear error for a checkpoint of anything else."""
     if state.get("arch") != ARCH:
-        raise ValueError(f"{path} is not a motion reader checkpoint (arch {state.get('arch')!r})")
+        raise ValueError(f"{source} is not a motion reader checkpoint (arch {state.get('arch')!r})")
     reader = MotionReader(MotionReaderConfig.from_dict(state["config"]))
     reader.load_state_dict(state["model"])
     return reader.eval()
+
+
+def load_reader(path: str | Path) -> MotionReader:
+    return reader_from_state(torch.load(path, map_location="cpu", weights_only=False), path)

@@ -39,10 +39,8 @@ from model.ground_map import unpack
 from model.motion_reader import load_reader
 from model.odometry import GroundOdometry, motion_target
 from model.world.reader import WorldReader
-from model.world.scenes import KEY_STEP
-from model.world.traffic import DT
+from model.world.scenes import KEYFRAME_S
 
-KEYFRAME_S = KEY_STEP * DT
 MOVING = 2.0  # m/s: above it, a frame counts for the no-motion share
 
 

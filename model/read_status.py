@@ -27,10 +27,13 @@ from model.ground_map import map_cache, split_maps
 from model.motion_reader import MotionReader
 from model.planner import Planner
 from model.world.reader import WorldReader
-from model.world.scenes import KEY_STEP
-from model.world.traffic import DT
+from model.world.scenes import KEYFRAME_S  # the reading's time base
 
-KEYFRAME_S = KEY_STEP * DT  # s between keyframes: the reading's time base
+
+def status_of(motion: Tensor, accel: Tensor) -> Tensor:
+    """A reading motion [B, 2] (arc length m, yaw change rad over the last keyframe) and accel [B]
+    -> ego status [B, 3] (speed, acceleration, yaw rate), as the labels' ``ego_status``."""
+    return torch.stack([motion[:, 0] / KEYFRAME_S, accel, motion[:, 1] / KEYFRAME_S], 1)
 
 
 class ReadStatusPlanner(nn.Module):
@@ -73,11 +76,11 @@ class ReadStatusPlanner(nn.Module):
             prev_bev, has_prev = torch.zeros(b, *self.state_shape), torch.zeros(b)
         ground = self.reader.ground(images, ego2img)  # [B, g, nx, ny]
         motion = self.reader(ground, prev_bev[:, c : c + g], has_prev)  # [B, 2]
-        speed, yaw_rate = motion[:, 0] / KEYFRAME_S, motion[:, 1] / KEYFRAME_S
+        speed = motion[:, 0] / KEYFRAME_S
         prev_speed, prev_read = prev_bev[:, c + g, 0, 0], prev_bev[:, c + g + 1, 0, 0]
         both = has_prev.float() * prev_read  # two readings in a row
         accel = (speed - prev_speed) / KEYFRAME_S * both if self.accel else torch.zeros_like(speed)
-        status = torch.stack([speed, accel, yaw_rate], 1)  # [B, 3], as the labels' ego_status
+        status = status_of(motion, accel)  # [B, 3]
         out = self.planner(images, ego2img, command, status, prev_bev[:, :c], has_prev)
         planes = torch.stack([speed, has_prev.float()], 1)[:, :, None, None]  # [B, 2, 1, 1]
         planes = planes.expand(-1, -1, *ground.shape[-2:])
@@ -97,6 +100,6 @@ def split_readings(reader: MotionReader, data: str | Path, split: str, batch: in
     for s in range(0, len(cur), batch):
         i = cur[s : s + batch]
         this, prev = (torch.from_numpy(maps[j].astype(np.float32)) for j in (i, frames.prev_index[i]))
-        motion = reader.read(this, prev).numpy() / KEYFRAME_S  # [b, 2]: m/s, rad/s
-        out[i, 0], out[i, 2] = motion[:, 0], motion[:, 1]
+        motion = reader.read(this, prev)  # [b, 2]
+        out[i] = status_of(motion, torch.zeros(len(i))).numpy()
     return out

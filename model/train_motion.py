@@ -22,7 +22,7 @@ import torch.nn.functional as F
 from model.checkpoint import atomic_save
 from model.config import CONFIGS
 from model.ground_map import map_cache, split_maps
-from model.motion_reader import ARCH, YAW_SCALE, MotionReader, MotionReaderConfig
+from model.motion_reader import YAW_SCALE, MotionReader, MotionReaderConfig, reader_checkpoint
 from model.odometry import motion_target
 from model.train import StepLog, build_optimizer, start_run
 from model.world.reader import WorldReader
@@ -112,8 +112,8 @@ def main(argv: list[str] | None = None) -> int:
         step += 1
         log.after(step, loss, losses, sched.get_last_lr()[0], {"arc": f"{losses['arc'].item():.3f}"})
         if log.save_due(step):
-            state = {"arch": ARCH, "config": cfg.to_dict(), "model": model.state_dict(), "step": step}
-            atomic_save(state | {"optimizer": opt.state_dict(), "scheduler": sched.state_dict()}, ckpt)
+            training = {"optimizer": opt.state_dict(), "scheduler": sched.state_dict()}
+            atomic_save(reader_checkpoint(model, step) | training, ckpt)
     log.close()
     print(f"motion reader: {step} steps -> {ckpt}", file=sys.stderr)
     return 0

@@ -20,6 +20,7 @@ from model.world.traffic import DT, Agent, speed_cap
 
 FRAMES = 10  # keyframes per scene
 KEY_STEP = 5  # simulation steps between keyframes (0.5 s)
+KEYFRAME_S = KEY_STEP * DT  # s between keyframes
 HISTORY = 4  # keyframes of history (2 s)
 FUTURE = 6  # keyframes of future (3 s)
 WARMUP = 1.0  # s simulated before the window may start

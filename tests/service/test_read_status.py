@@ -11,7 +11,7 @@ import torch
 from export.read_status import main as export_read
 from model.checkpoint import atomic_save, save_checkpoint
 from model.config import TINY
-from model.motion_reader import ARCH, MotionReader, MotionReaderConfig
+from model.motion_reader import MotionReader, MotionReaderConfig, reader_checkpoint
 from model.planner import Planner
 from service.settings import Settings
 from tests.service.conftest import Server, multipart
@@ -25,9 +25,7 @@ def read_repo(tmp_path_factory):
     torch.manual_seed(0)
     cfg = replace(TINY, image_size=(32, 48), use_ego_status=True, name="tiny+")
     save_checkpoint(root / "plus.pt", cfg, Planner(cfg), step=1)
-    reader = MotionReader(MotionReaderConfig())
-    atomic_save({"arch": ARCH, "config": reader.cfg.to_dict(), "model": reader.state_dict(), "step": 1},
-                root / "reader.pt")  # fmt: skip
+    atomic_save(reader_checkpoint(MotionReader(MotionReaderConfig()), step=1), root / "reader.pt")
     out = root / "models" / "tiny_read"
     args = ["--planner", str(root / "plus.pt"), "--reader", str(root / "reader.pt"), "--out", str(out)]
     assert export_read(args) == 0
