@@ -4,11 +4,15 @@ python -m model.world generate --split train --out data/world [--seed 0] [--num 
 python -m model.world preview --seed 3 --out sample.png
 python -m model.world bench
 python -m model.world export-nuscenes --data data/world --split val --scenes 10 --out data/nuscenes-world
+
+``generate`` keeps the complete shards it finds, so a stopped run resumes and a larger ``--num`` grows
+a split (the same world's: another seed or image size is refused).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
 import tempfile
@@ -39,6 +43,16 @@ def cmd_generate(args) -> int:
         print(f"--num must be positive, got {num}", file=sys.stderr)
         return 2
     root = Path(args.out) / args.split
+    if (root / "index.json").exists():  # its shards are kept: they must be the same world's
+        old = json.loads((root / "index.json").read_text())
+        if (old["seed"], tuple(old["image_size"])) != (args.seed, tuple(args.image_size)):
+            have, want = "x".join(map(str, old["image_size"])), "x".join(map(str, args.image_size))
+            print(
+                f"{root} holds seed {old['seed']} at {have}; generate --seed {args.seed} at {want} "
+                "into another --out",
+                file=sys.stderr,
+            )
+            return 2
     root.mkdir(parents=True, exist_ok=True)
     jobs = shard_jobs(str(root), args.split, num, args.seed, args.image_size)
     workers = max(1, min(args.workers, len(jobs)))

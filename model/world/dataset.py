@@ -150,8 +150,10 @@ def write_shard(job: ShardJob) -> dict:
     root = Path(job.out)
     name = f"shard-{job.shard:05d}"
     meta_path = root / f"{name}.meta.jsonl"
-    if meta_path.exists():  # done in an earlier run
-        return _summary([json.loads(line) for line in meta_path.read_text().splitlines()])
+    if meta_path.exists():  # done in an earlier run, kept if it holds as many samples as asked
+        metas = [json.loads(line) for line in meta_path.read_text().splitlines()]
+        if len(metas) == job.num_samples:  # a split's short last shard is remade when it grows
+            return _summary(metas)
     renderer = SceneRenderer(job.image_size)
     samples: list[dict] = []
     scene = job.first_scene

@@ -112,6 +112,30 @@ def test_generate_is_deterministic(tmp_path):
     np.testing.assert_array_equal(a, b)
 
 
+def test_generate_grows_a_split_and_keeps_its_complete_shards(tmp_path, monkeypatch, capsys):
+    from model.world import dataset
+
+    args = ["generate", "--split", "val", "--out", str(tmp_path), "--image-size", "32x48", "--workers", "1"]
+    assert main([*args, "--num", "4"]) == 0
+    first = np.load(tmp_path / "val" / "shard-00000.images.npy")
+    # grown: the short shard is remade with the samples it now holds, the same frames first
+    assert main([*args, "--num", "6"]) == 0
+    grown = np.load(tmp_path / "val" / "shard-00000.images.npy")
+    assert grown.shape[0] == 6 and len(WorldReader(tmp_path, "val")) == 6
+    np.testing.assert_array_equal(grown[:4], first)
+
+    # asked again for what is there: nothing is rendered
+    def refuse(*a, **k):
+        raise AssertionError("a complete shard was rendered again")
+
+    monkeypatch.setattr(dataset, "SceneRenderer", refuse)
+    assert main([*args, "--num", "6"]) == 0
+    # another world into the same split is refused, and the split is left as it was
+    assert main([*args, "--num", "6", "--seed", "1"]) == 2
+    assert "holds seed 0" in capsys.readouterr().err
+    np.testing.assert_array_equal(np.load(tmp_path / "val" / "shard-00000.images.npy"), grown)
+
+
 def test_bad_arguments_exit_cleanly(tmp_path, capsys):
     with pytest.raises(SystemExit) as err:
         main(["generate", "--split", "val", "--out", str(tmp_path), "--image-size", "huge"])
