@@ -12,7 +12,6 @@ a split (the same world's: another seed or image size is refused).
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import tempfile
@@ -36,23 +35,17 @@ def _size(text: str) -> tuple[int, int]:
 def cmd_generate(args) -> int:
     from tqdm import tqdm
 
-    from model.world.dataset import DEFAULT_NUM, run_indexed, shard_jobs, write_index
+    from model.world.dataset import DEFAULT_NUM, other_world, run_indexed, shard_jobs, write_index
 
     num = args.num if args.num is not None else DEFAULT_NUM[args.split]
     if num <= 0:
         print(f"--num must be positive, got {num}", file=sys.stderr)
         return 2
     root = Path(args.out) / args.split
-    if (root / "index.json").exists():  # its shards are kept: they must be the same world's
-        old = json.loads((root / "index.json").read_text())
-        if (old["seed"], tuple(old["image_size"])) != (args.seed, tuple(args.image_size)):
-            have, want = "x".join(map(str, old["image_size"])), "x".join(map(str, args.image_size))
-            print(
-                f"{root} holds seed {old['seed']} at {have}; generate --seed {args.seed} at {want} "
-                "into another --out",
-                file=sys.stderr,
-            )
-            return 2
+    if why := other_world(root, args.seed, args.image_size):
+        print(f"{why}: generate seed {args.seed}, image size {list(args.image_size)} into another --out",
+              file=sys.stderr)  # fmt: skip
+        return 2
     root.mkdir(parents=True, exist_ok=True)
     jobs = shard_jobs(str(root), args.split, num, args.seed, args.image_size)
     workers = max(1, min(args.workers, len(jobs)))

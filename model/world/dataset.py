@@ -207,6 +207,17 @@ def shard_jobs(out: str, split: str, num: int, seed: int, image_size: tuple[int,
     ]
 
 
+def other_world(root: Path, seed: int, image_size: tuple[int, int]) -> str | None:
+    """Why the split at ``root`` is not this seed's and image size, or None when it is (or is new):
+    ``write_shard`` keeps the shards it finds, so they must be the same world's."""
+    if not (root / "index.json").exists():
+        return None
+    index = json.loads((root / "index.json").read_text())
+    if (index["seed"], list(index["image_size"])) == (seed, list(image_size)):
+        return None
+    return f"{root} holds seed {index['seed']}, image size {index['image_size']}"
+
+
 def write_index(root: Path, split: str, jobs: list[ShardJob], summaries: list[dict]) -> dict:
     total = {
         "split": split,
