@@ -239,6 +239,7 @@ def main(argv: list[str] | None = None) -> int:
                           sampler=epoch_sampler(data, args.seed, epoch, skip * args.batch_size, distributed),
                           drop_last=True)  # fmt: skip
 
+    record = vars(args) | {"train_split": data.reader.identity()}
     gen = torch.Generator()  # previous-BEV drops, reseeded per step so a resumed run draws the same
     book = StepLog(args, out_dir, step, rank, distributed)
     model.train()
@@ -259,7 +260,7 @@ def main(argv: list[str] | None = None) -> int:
             step += 1
             book.after(step, loss, losses, sched.get_last_lr()[0], {"l1": f"{losses['plan_l1'].item():.2f}"})
             if book.save_due(step):
-                save_checkpoint(ckpt, cfg, model, opt, sched, step, vars(args))
+                save_checkpoint(ckpt, cfg, model, opt, sched, step, record)
             if step >= book.stop_at or step % per_epoch == 0:
                 break
     book.close()

@@ -273,7 +273,8 @@ def main(argv: list[str] | None = None) -> int:
     if distributed:  # find_unused_parameters: the control, and a run without a task, leave heads idle
         ddp = torch.nn.parallel.DistributedDataParallel(model, find_unused_parameters=True)
     core = ddp.module if distributed else ddp
-    provenance = {"init_from": str(args.init_from), "init_mllm": str(args.init_mllm), "args": vars(args)}
+    provenance = {"init_from": str(args.init_from), "init_mllm": str(args.init_mllm),
+                  "args": vars(args) | {"train_split": data.reader.identity()}}  # fmt: skip
 
     gen = torch.Generator()  # drops and masks: reseeded per step, so a resumed run draws the same
     book = StepLog(args, out_dir, step, rank, distributed, desc=model.cfg.name)

@@ -192,7 +192,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     collate = make_collate(tokenizer.pad_token_id)
     provenance = {"encoder": {"path": str(args.init_from), "sha256": cache.meta["sha256"],
-                              "version": cache.meta["version"]}, "args": vars(args)}  # fmt: skip
+                              "version": cache.meta["version"]},
+                  "args": vars(args) | {"train_split": reader.identity()}}  # fmt: skip
 
     gen = torch.Generator()  # scene drops, reseeded per step so a resumed run draws the same
     book = StepLog(args, out_dir, step, rank, distributed)

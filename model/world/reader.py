@@ -51,6 +51,12 @@ class WorldReader:
     def __len__(self) -> int:
         return len(self.meta)
 
+    def identity(self) -> dict:
+        """What a checkpoint records of the split it trained on: which world (seed, image size)
+        and how many frames, which the folder's name does not say."""
+        return {"split": self.root.name, "seed": self.index["seed"], "image_size": list(self.image_size),
+                "samples": len(self)}  # fmt: skip
+
     def _locate(self, i: int) -> tuple[int, int]:
         if not 0 <= i < len(self):
             raise IndexError(i)

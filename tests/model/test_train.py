@@ -1,4 +1,5 @@
-"""Training: it learns (overfits a handful of samples), and a resumed run continues exactly."""
+"""Training: it learns (overfits a handful of samples), a resumed run continues exactly, and the
+checkpoint names the split it trained on."""
 
 import json
 import os
@@ -95,6 +96,9 @@ def test_slim_checkpoint_keeps_the_model_only(data, tmp_path):
     a, full = load_model(src)
     b, slim = load_model(dst)
     assert "optimizer" not in slim and slim["step"] == full["step"] == 2 and b.cfg == a.cfg
+    index = json.loads((data / "train" / "index.json").read_text())  # which frames it learnt, shipped
+    assert slim["args"]["train_split"] == {"split": "train", "seed": index["seed"],
+                                           "image_size": index["image_size"], "samples": 16}  # fmt: skip
     assert dst.stat().st_size < 0.5 * src.stat().st_size
     for pa, pb in zip(a.state_dict().values(), b.state_dict().values(), strict=True):
         torch.testing.assert_close(pa, pb)
