@@ -38,6 +38,28 @@ def save_checkpoint(path: Path, cfg: Config, model, opt=None, sched=None, step: 
     atomic_save(state, path)
 
 
+def learnt_split(state: dict) -> dict | None:
+    """The training split a checkpoint records (``args.train_split``; a DiMA planner's under
+    ``args.stage2``), or None where it predates the record."""
+    args = state.get("args") or {}
+    return args.get("train_split") or (args.get("stage2") or {}).get("train_split")
+
+
+def split_note(init: str | Path, split: dict) -> str | None:
+    """A fine-tune on other frames than its init learnt (a subset of them, another world) mixes
+    two changes in its figures: the line that says so, or None where the two agree or the init
+    does not record its split."""
+    learnt = learnt_split(torch.load(init, map_location="cpu", weights_only=False))
+    if learnt is None or learnt == split:
+        return None
+    return f"note: {init} learnt {_frames(learnt)}; this run trains on {_frames(split)}"
+
+
+def _frames(split: dict) -> str:
+    h, w = split["image_size"]
+    return f"{split['samples']} {split['split']} frames of world seed {split['seed']} at {h}x{w}"
+
+
 def atomic_save(state: dict, path: str | Path) -> None:
     """``torch.save`` to a temporary file, then rename: a crash mid-write never leaves a broken
     checkpoint (every family's checkpoints are written this way)."""

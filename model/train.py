@@ -21,7 +21,7 @@ import torch.distributed as dist
 from torch.utils.data import DataLoader, DistributedSampler
 
 from model.admlp import ADMLPConfig
-from model.checkpoint import Config, build, config_from, load_model, save_checkpoint
+from model.checkpoint import Config, build, config_from, load_model, save_checkpoint, split_note
 from model.config import CONFIGS, PlannerConfig
 from model.data import WorldDataset, collate
 from model.families import family_of
@@ -213,6 +213,8 @@ def main(argv: list[str] | None = None) -> int:
     model, crit = build(cfg)
     if args.init_from and not (args.resume and ckpt.exists()):  # a resumed fine-tune has its own weights
         init_from(model, args.init_from)
+        if note := split_note(args.init_from, data.reader.identity()):
+            print(note, file=sys.stderr)
     model = model.to(args.device)
     opt, sched = build_optimizer(model, args.lr, args.steps)
     if args.resume and ckpt.exists():

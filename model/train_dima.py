@@ -22,7 +22,7 @@ import torch
 import torch.distributed as dist
 from torch.utils.data import DataLoader
 
-from model.checkpoint import config_from
+from model.checkpoint import config_from, split_note
 from model.config import PlannerConfig
 from model.criterion import Criterion
 from model.dima.checkpoint import build_dima, load_dima, save_dima
@@ -254,6 +254,8 @@ def main(argv: list[str] | None = None) -> int:
     except (FileNotFoundError, ValueError) as err:
         print(err, file=sys.stderr)
         return 2
+    if state is None and (note := split_note(args.init_from, data.reader.identity())):
+        print(note, file=sys.stderr)
     crit = DiMACriterion(model.cfg, Criterion(model.planner.cfg), model.mllm.cfg)
     model = model.to(args.device)
     opt, sched = build_optimizer(model, args.lr, args.steps)
