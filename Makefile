@@ -73,7 +73,7 @@ ship-ad_mlp: $(STAMP)
 
 SHIP_FROM ?= checkpoint.pt
 ship-%: $(STAMP)
-	$(PY) -m model.checkpoint $(RUNS)/$*/$(SHIP_FROM) artifacts/$*/checkpoint.pt
+	$(PY) -m model.checkpoint $(RUNS)/$*/$(SHIP_FROM) artifacts/$*/checkpoint.pt --name $*
 	$(PY) -m model.evaluate --checkpoint artifacts/$*/checkpoint.pt --data $(DATA) \
 		--ad-mlp artifacts/ad_mlp/checkpoint.pt --json artifacts/$*/eval.json --markdown artifacts/$*/eval.md
 	$(PY) -m model.evaluate --checkpoint artifacts/$*/checkpoint.pt --data $(DATA) --blank-cameras \

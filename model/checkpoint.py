@@ -4,6 +4,7 @@ state. A checkpoint rebuilds its model alone, so evaluation, export and serving 
 from __future__ import annotations
 
 import os
+from dataclasses import replace
 from pathlib import Path
 
 import torch
@@ -82,14 +83,17 @@ def model_from_state(state: dict) -> nn.Module:
     return model.eval()
 
 
-def slim(src: str | Path, dst: str | Path) -> dict:
-    """Copy a training checkpoint without its optimiser state (a third of the size): what ships."""
+def slim(src: str | Path, dst: str | Path, name: str | None = None) -> dict:
+    """Copy a training checkpoint without its optimiser state (a third of the size): what ships;
+    ``name`` renames the model (the name its manifest and version carry)."""
     state = torch.load(src, map_location="cpu", weights_only=False)
-    model, _ = build(config_from(state))
+    cfg = config_from(state)
+    model, _ = build(cfg)
     model.load_state_dict(state["model"])
+    cfg = replace(cfg, name=name) if name else cfg
     Path(dst).parent.mkdir(parents=True, exist_ok=True)
-    save_checkpoint(Path(dst), config_from(state), model, step=state["step"], args=state.get("args"))
-    return state
+    save_checkpoint(Path(dst), cfg, model, step=state["step"], args=state.get("args"))
+    return state | {"config": cfg.to_dict()}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -99,11 +103,12 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m model.checkpoint", description="Write a slim copy to ship.")
     p.add_argument("src", help="a training checkpoint.pt")
     p.add_argument("dst", help="where the slim copy goes")
+    p.add_argument("--name", help="ship it under this model name (default: the run's)")
     args = p.parse_args(argv)
     if not Path(args.src).is_file():
         print(f"no checkpoint at {args.src}", file=sys.stderr)
         return 2
-    state = slim(args.src, args.dst)
+    state = slim(args.src, args.dst, args.name)
     size = Path(args.dst).stat().st_size / 2**20
     print(f"{args.dst}: {state['config']['name']} at step {state['step']}, {size:.1f} MiB")
     return 0

@@ -5,6 +5,7 @@ import json
 import os
 import subprocess
 import sys
+from dataclasses import replace
 
 import pytest
 import torch
@@ -103,6 +104,10 @@ def test_slim_checkpoint_keeps_the_model_only(data, tmp_path):
     for pa, pb in zip(a.state_dict().values(), b.state_dict().values(), strict=True):
         torch.testing.assert_close(pa, pb)
     assert checkpoint_cli([str(tmp_path / "none.pt"), str(dst)]) == 2
+    named = tmp_path / "ship" / "renamed.pt"
+    assert checkpoint_cli([str(src), str(named), "--name", "tiny_long"]) == 0
+    c, _ = load_model(named)
+    assert c.cfg.name == "tiny_long" and c.cfg == replace(a.cfg, name="tiny_long")
 
 
 def test_a_fine_tune_on_other_frames_than_its_init_says_so(data, tmp_path, make_world, capsys):
