@@ -46,11 +46,11 @@ def learnt_split(state: dict) -> dict | None:
     return args.get("train_split") or (args.get("stage2") or {}).get("train_split")
 
 
-def split_note(init: str | Path, split: dict) -> str | None:
+def split_note(init: str | Path, state: dict, split: dict) -> str | None:
     """A fine-tune on other frames than its init learnt (a subset of them, another world) mixes
     two changes in its figures: the line that says so, or None where the two agree or the init
-    does not record its split."""
-    learnt = learnt_split(torch.load(init, map_location="cpu", weights_only=False))
+    (``state``, loaded from ``init``) does not record its split."""
+    learnt = learnt_split(state)
     if learnt is None or learnt == split:
         return None
     return f"note: {init} learnt {_frames(learnt)}; this run trains on {_frames(split)}"

@@ -52,15 +52,18 @@ def train_step(model, crit, batch: dict, cfg: Config, gen: torch.Generator) -> d
     return family_of(cfg).step(model, crit, batch, cfg, gen)
 
 
-def init_from(model: torch.nn.Module, path: str) -> None:
+def init_from(model: torch.nn.Module, path: str) -> dict:
     """Load the weights ``model`` shares (by name and shape) with the checkpoint at ``path``; say
-    which were new, so a fine-tune that silently started from scratch cannot pass unnoticed."""
-    theirs = upgrade_state_dict(torch.load(path, map_location="cpu", weights_only=False)["model"])
+    which were new, so a fine-tune that silently started from scratch cannot pass unnoticed.
+    Returns the loaded checkpoint."""
+    state = torch.load(path, map_location="cpu", weights_only=False)
+    theirs = upgrade_state_dict(state["model"])
     ours = model.state_dict()
     shared = {k: v for k, v in theirs.items() if k in ours and ours[k].shape == v.shape}
     model.load_state_dict(shared, strict=False)
     new = sorted(k for k in ours if k not in shared)
     print(f"init from {path}: {len(shared)} tensors loaded, new: {', '.join(new) or 'none'}", file=sys.stderr)
+    return state
 
 
 def start_run(args) -> tuple[bool, int, Path, Path]:
@@ -211,9 +214,10 @@ def main(argv: list[str] | None = None) -> int:
         state = torch.load(ckpt, map_location="cpu", weights_only=False)
         cfg = config_from(state)
     model, crit = build(cfg)
+    split = data.reader.identity()
     if args.init_from and not (args.resume and ckpt.exists()):  # a resumed fine-tune has its own weights
-        init_from(model, args.init_from)
-        if note := split_note(args.init_from, data.reader.identity()):
+        init = init_from(model, args.init_from)
+        if note := split_note(args.init_from, init, split):
             print(note, file=sys.stderr)
     model = model.to(args.device)
     opt, sched = build_optimizer(model, args.lr, args.steps)
@@ -241,7 +245,7 @@ def main(argv: list[str] | None = None) -> int:
                           sampler=epoch_sampler(data, args.seed, epoch, skip * args.batch_size, distributed),
                           drop_last=True)  # fmt: skip
 
-    record = vars(args) | {"train_split": data.reader.identity()}
+    record = vars(args) | {"train_split": split}
     gen = torch.Generator()  # previous-BEV drops, reseeded per step so a resumed run draws the same
     book = StepLog(args, out_dir, step, rank, distributed)
     model.train()

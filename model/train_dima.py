@@ -254,8 +254,11 @@ def main(argv: list[str] | None = None) -> int:
     except (FileNotFoundError, ValueError) as err:
         print(err, file=sys.stderr)
         return 2
-    if state is None and (note := split_note(args.init_from, data.reader.identity())):
-        print(note, file=sys.stderr)
+    split = data.reader.identity()
+    if state is None:  # a fresh run: its init's own record (setup kept only the weights)
+        init = torch.load(args.init_from, map_location="cpu", weights_only=False)
+        if note := split_note(args.init_from, init, split):
+            print(note, file=sys.stderr)
     crit = DiMACriterion(model.cfg, Criterion(model.planner.cfg), model.mllm.cfg)
     model = model.to(args.device)
     opt, sched = build_optimizer(model, args.lr, args.steps)
@@ -276,7 +279,7 @@ def main(argv: list[str] | None = None) -> int:
         ddp = torch.nn.parallel.DistributedDataParallel(model, find_unused_parameters=True)
     core = ddp.module if distributed else ddp
     provenance = {"init_from": str(args.init_from), "init_mllm": str(args.init_mllm),
-                  "args": vars(args) | {"train_split": data.reader.identity()}}  # fmt: skip
+                  "args": vars(args) | {"train_split": split}}  # fmt: skip
 
     gen = torch.Generator()  # drops and masks: reseeded per step, so a resumed run draws the same
     book = StepLog(args, out_dir, step, rank, distributed, desc=model.cfg.name)

@@ -115,16 +115,18 @@ def test_a_fine_tune_on_other_frames_than_its_init_says_so(data, tmp_path, make_
 
     assert main(_args(data, tmp_path / "a", "--steps", "2")) == 0
     init = tmp_path / "a" / "checkpoint.pt"
-    learnt = load_model(init)[1]["args"]["train_split"]
-    assert split_note(init, learnt) is None
-    assert split_note(init, learnt | {"samples": 8}) == (
+    state = load_model(init)[1]
+    learnt = state["args"]["train_split"]
+    assert split_note(init, state, learnt) is None
+    assert split_note(init, state, learnt | {"samples": 8}) == (
         f"note: {init} learnt 16 train frames of world seed {learnt['seed']} at "
         f"{learnt['image_size'][0]}x{learnt['image_size'][1]}; this run trains on 8 train frames of world "
         f"seed {learnt['seed']} at {learnt['image_size'][0]}x{learnt['image_size'][1]}"
     )
     model, _ = load_model(init)
     save_checkpoint(tmp_path / "old.pt", model.cfg, model, step=2, args={"data": "data/world"})
-    assert split_note(tmp_path / "old.pt", learnt) is None  # a checkpoint from before the record
+    old = load_model(tmp_path / "old.pt")[1]
+    assert split_note(tmp_path / "old.pt", old, learnt) is None  # a checkpoint from before the record
     capsys.readouterr()
     fewer = make_world("train", 8)
     assert main(_args(fewer, tmp_path / "b", "--steps", "1", "--init-from", str(init))) == 0
