@@ -4,7 +4,7 @@ reference points projected through the camera matrices, one point per height).
 Measured on the shipped Tiny: the backbone at an agent's pixel tells a pedestrian at 0.82 recall
 (balanced logistic probe), the lifted BEV at its cell at 0.68, the nearest agent token at 0.60;
 and with the refinement a query stands within 2 m of half the pedestrians within 10 m, yet names
-one at 0.3 for 1% of them (docs/dima.md). The BEV is a mean over six views and three heights on
+one at 0.3 for 1% of them (docs/dima_studies.md). The BEV is a mean over six views and three heights on
 3 m cells, and a pedestrian is under a third of one. So before each refinement layer a query
 projects its current centre, at a few heights, into the six views, samples the backbone's
 stride-8 features there (the mean over the views that see the point) and adds them, per height,
