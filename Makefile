@@ -72,8 +72,9 @@ ship-ad_mlp: $(STAMP)
 	$(PY) -m model.checkpoint $(RUNS)/ad_mlp/checkpoint.pt artifacts/ad_mlp/checkpoint.pt
 
 SHIP_FROM ?= checkpoint.pt
+# ship-NAME ships $(RUNS)/NAME/$(SHIP_FROM), or $(SHIP_RUN)/$(SHIP_FROM) where SHIP_RUN names another run
 ship-%: $(STAMP)
-	$(PY) -m model.checkpoint $(RUNS)/$*/$(SHIP_FROM) artifacts/$*/checkpoint.pt --name $*
+	$(PY) -m model.checkpoint $(or $(SHIP_RUN),$(RUNS)/$*)/$(SHIP_FROM) artifacts/$*/checkpoint.pt --name $*
 	$(PY) -m model.evaluate --checkpoint artifacts/$*/checkpoint.pt --data $(DATA) \
 		--ad-mlp artifacts/ad_mlp/checkpoint.pt --json artifacts/$*/eval.json --markdown artifacts/$*/eval.md
 	$(PY) -m model.evaluate --checkpoint artifacts/$*/checkpoint.pt --data $(DATA) --blank-cameras \
@@ -125,17 +126,20 @@ train-control-%: $(STAMP)
 
 # artifacts/dima_NAME from those two runs: the vision planner as a stage-1 checkpoint and its
 # planner.onnx (served as any planner), dual.onnx, each branch's evaluation, and the control's
-# beside them with the paired comparison
+# beside them with the paired comparison; the control ships too, as artifacts/NAME_control_4k
+# (CONTROL_NAME; 4k for the shipped STAGE2_STEPS), a planner like any other
+CONTROL_NAME ?= $*_control_4k
 ship-dima-%: $(STAMP)
 	$(PY) -m model.dima.checkpoint $(RUNS)/dima_$*/checkpoint.pt --planner $(RUNS)/dima_$*/planner.pt
 	$(PY) -m model.dima.checkpoint $(RUNS)/$*_control/checkpoint.pt --planner $(RUNS)/$*_control/planner.pt
 	$(MAKE) ship-dima_$* RUNS=$(RUNS) DATA=$(DATA) SHIP_FROM=planner.pt
+	$(MAKE) ship-$(CONTROL_NAME) SHIP_RUN=$(RUNS)/$*_control DATA=$(DATA) SHIP_FROM=planner.pt
 	$(PY) -m export.dual --checkpoint $(RUNS)/dima_$*/checkpoint.pt --out artifacts/dima_$*
 	$(PY) -m model.evaluate --checkpoint $(RUNS)/dima_$*/checkpoint.pt --data $(DATA) --branch dual \
 		--json artifacts/dima_$*/eval_dual.json --markdown artifacts/dima_$*/eval_dual.md
 	$(PY) -m model.evaluate --checkpoint $(RUNS)/dima_$*/checkpoint.pt --data $(DATA) --branch mllm \
 		--json artifacts/dima_$*/eval_mllm.json --markdown artifacts/dima_$*/eval_mllm.md
-	$(PY) -m model.evaluate --checkpoint $(RUNS)/$*_control/planner.pt --data $(DATA) \
+	$(PY) -m model.evaluate --checkpoint artifacts/$(CONTROL_NAME)/checkpoint.pt --data $(DATA) \
 		--json artifacts/dima_$*/eval_control.json --markdown artifacts/dima_$*/eval_control.md
 	$(PY) -m model.compare --base artifacts/dima_$*/eval_control.json --model artifacts/dima_$*/eval.json \
 		--json artifacts/dima_$*/compare.json --markdown artifacts/dima_$*/compare.md
