@@ -26,9 +26,9 @@ lint: $(STAMP)
 	$(PY) -m ruff check . && $(PY) -m ruff format --check .
 
 # `make serve` installs what the Dockerfile installs (the serve extra: no torch) and serves the
-# shipped Tiny and Base from artifacts/ on port 8000; MODELS='["tiny","base","dima_tiny"]' adds
-# DiMA-Tiny, whose dual.onnx serves /plan?model=dima_tiny&mode=dual.
-MODELS ?= ["tiny","base"]
+# shipped Tiny, Base and DiMA-Tiny from artifacts/ on port 8000 (DiMA-Tiny's dual.onnx serves
+# /plan?model=dima_tiny&mode=dual); MODELS='["tiny"]' serves fewer.
+MODELS ?= ["tiny","base","dima_tiny"]
 SERVE_STAMP := $(VENV)/.installed-serve
 $(SERVE_STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -111,8 +111,9 @@ bench-mllm: $(STAMP)
 
 # Stage 2 (issue 15): DiMA over the shipped Tiny and its MLLM, and the control (stage 1 continued
 # from the same init on the same batches for the same steps, without the MLLM).
-# artifacts/dima_tiny is the 4,000-step run (93 minutes on one core); its control, 37 (it ships as
-# artifacts/tiny_control_4k). The ablation's rows are 1,000 steps each (STAGE2_STEPS=1000).
+# artifacts/dima_tiny is the 4,000-step run on make data's 20,000 frames (144 minutes on one core
+# beside its control); the control, 50 (it ships as artifacts/tiny_control_4k). The ablation's rows
+# are 1,000 steps each (STAGE2_STEPS=1000).
 STAGE2_STEPS ?= 4000
 # NAME is tiny or base: DiMA over artifacts/NAME and the MLLM trained over its encoder
 # (artifacts/mllm_NAME), e.g. `make train-dima-tiny`, `make ship-dima-tiny`

@@ -44,8 +44,10 @@ def test_dockerfile_matches_make_serve():
     assert re.search(r"^USER (?!root)\w+", docker, re.M) and "HEALTHCHECK" in docker and "/healthz" in docker
     for package in ("model", "service"):
         assert re.search(rf"^COPY {package} \./{package}$", docker, re.M), package
-    # the models `make serve` serves, and DiMA-Tiny for dual mode (DIMA_MODELS adds it)
-    for name in [*Settings().models, "dima_tiny"]:
+    # the models `make serve` serves and the image's own default (DIMA_MODELS chooses among them)
+    make_models = json.loads(re.search(r"^MODELS \?= (.+)$", make, re.M).group(1))
+    assert "dima_tiny" in make_models and set(Settings().models) <= set(make_models)
+    for name in make_models:
         listed = json.loads((ROOT / "artifacts" / name / "manifest.json").read_text())["files"]
         for f in ("manifest.json", *listed):  # the graphs its manifest vouches for, int8 included
             assert f"artifacts/{name}/{f}" in docker

@@ -1,4 +1,4 @@
-# The service as `make serve` runs it: Tiny and Base, the settings' default. The overlays pick the
+# The service on the settings' default models, Tiny and Base (`make serve` adds DiMA-Tiny). The overlays pick the
 # models (overlays/tiny, overlays/tiny-base); README.md says what each piece is for.
 apiVersion: kustomize.config.k8s.io/v1beta1
 kind: Kustomization
