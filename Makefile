@@ -7,7 +7,7 @@ comma  := ,
 STAMP  := $(VENV)/.installed-$(subst $(comma),-,$(EXTRAS))
 NUSC_STAMP := $(VENV)/.installed-nuscenes
 
-.PHONY: install test lint serve data preview bench-world train-tiny train-base train-ad_mlp \
+.PHONY: install test lint serve data preview bench-world train-tiny train-tiny_long train-base train-ad_mlp \
         ship-ad_mlp train-motion train-tiny_read ship-tiny_read results latency bench-service profile-service loadtest fuzz clean train-mllm train-mllm-base ship-mllm loadtest-dual bench-mllm smollm2 export-mllm bench-ask loadtest-ask  # ship-% is a pattern rule: make skips those for .PHONY names
 
 $(STAMP): pyproject.toml
@@ -59,6 +59,14 @@ RESUME ?=
 train-tiny: $(STAMP)
 	$(PY) -m model.train --config tiny --data $(DATA) --out $(RUNS)/tiny --steps 4000 --lr 5e-4 --workers 1 $(RESUME)
 	$(PY) -m model.train --config tiny --data $(DATA) --out $(RUNS)/tiny --steps 8000 --lr 5e-4 --workers 1 --resume
+
+# tiny_long: Tiny trained on: from its stage-2 control (8,000 + 4,000 steps), two more warm-restarted
+# cosine cycles of 3,000 steps at a 3e-4 peak (about 40 minutes each on one core; docs/dima_studies.md)
+train-tiny_long: $(STAMP)
+	$(PY) -m model.train --config tiny --init-from artifacts/tiny_control_4k/checkpoint.pt --data $(DATA) \
+		--out $(RUNS)/tiny_long_a --steps 3000 --lr 3e-4 --workers 1 $(RESUME)
+	$(PY) -m model.train --config tiny --init-from $(RUNS)/tiny_long_a/checkpoint.pt --data $(DATA) \
+		--out $(RUNS)/tiny_long --steps 3000 --lr 3e-4 --workers 1 $(RESUME)
 
 train-base: $(STAMP)
 	$(PY) -m model.train --config base --data $(DATA) --out $(RUNS)/base --steps 4000 --lr 5e-4 --workers 1 $(RESUME)
