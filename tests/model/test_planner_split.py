@@ -14,7 +14,13 @@ from model.checkpoint import load_model
 ARTIFACTS = Path(__file__).resolve().parents[2] / "artifacts"
 
 
-@pytest.mark.parametrize("name", ["tiny", "base", "tiny_plus", "tiny_control_4k"])
+# every shipped planner: each folder with a checkpoint beside its planner.onnx
+SHIPPED = sorted(
+    p.parent.name for p in ARTIFACTS.glob("*/planner.onnx") if (p.parent / "checkpoint.pt").is_file()
+)
+
+
+@pytest.mark.parametrize("name", SHIPPED)
 def test_shipped_checkpoints_plan_as_their_shipped_graphs(name):
     model, _ = load_model(ARTIFACTS / name / "checkpoint.pt")
     inputs = example_inputs(model, batch=3, seed=1)
