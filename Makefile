@@ -125,12 +125,14 @@ bench-mllm: $(STAMP)
 STAGE2_STEPS ?= 4000
 # NAME is tiny or base: DiMA over artifacts/NAME and the MLLM trained over its encoder
 # (artifacts/mllm_NAME), e.g. `make train-dima-tiny`, `make ship-dima-tiny`
+# INIT_MLLM names another MLLM checkpoint (mllm_base is not shipped: runs/mllm_base/checkpoint.pt)
+INIT_MLLM ?= artifacts/mllm_$*/checkpoint.pt
 train-dima-%: $(STAMP)
-	$(PY) -m model.train_dima --init-from artifacts/$*/checkpoint.pt --init-mllm artifacts/mllm_$*/checkpoint.pt \
+	$(PY) -m model.train_dima --init-from artifacts/$*/checkpoint.pt --init-mllm $(INIT_MLLM) \
 		--data $(DATA) --out $(RUNS)/dima_$* --steps $(STAGE2_STEPS) $(RESUME)
 
 train-control-%: $(STAMP)
-	$(PY) -m model.train_dima --init-from artifacts/$*/checkpoint.pt --init-mllm artifacts/mllm_$*/checkpoint.pt \
+	$(PY) -m model.train_dima --init-from artifacts/$*/checkpoint.pt --init-mllm $(INIT_MLLM) \
 		--data $(DATA) --out $(RUNS)/$*_control --steps $(STAGE2_STEPS) --control $(RESUME)
 
 # artifacts/dima_NAME from those two runs: the vision planner as a stage-1 checkpoint and its
