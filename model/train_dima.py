@@ -176,11 +176,14 @@ def stage2_config(args, size: str) -> DiMAConfig:
 
 def setup(args, ckpt: Path):
     """(model, tokenizer, checkpoint state or None): the run's own model when resuming, else the
-    MLLM of ``--init-mllm`` over the planner of ``--init-from``."""
+    MLLM of ``--init-mllm`` over the planner of ``--init-from`` (saying so when that planner learnt
+    other frames than ``--data`` holds)."""
     if args.resume and ckpt.exists():
         return load_dima(ckpt)
     mllm, tokenizer, _ = load_mllm(args.init_mllm)
     planner_state = torch.load(args.init_from, map_location="cpu", weights_only=False)
+    if note := split_note(args.init_from, planner_state, WorldReader(args.data, "train").identity()):
+        print(note, file=sys.stderr)
     planner_cfg = config_from(planner_state)
     if planner_cfg.to_dict() | {"name": ""} != mllm.planner_cfg.to_dict() | {"name": ""}:
         raise ValueError(f"{args.init_mllm} reads another encoder than {args.init_from}")
@@ -255,10 +258,6 @@ def main(argv: list[str] | None = None) -> int:
         print(err, file=sys.stderr)
         return 2
     split = data.reader.identity()
-    if state is None:  # a fresh run: its init's own record (setup kept only the weights)
-        init = torch.load(args.init_from, map_location="cpu", weights_only=False)
-        if note := split_note(args.init_from, init, split):
-            print(note, file=sys.stderr)
     crit = DiMACriterion(model.cfg, Criterion(model.planner.cfg), model.mllm.cfg)
     model = model.to(args.device)
     opt, sched = build_optimizer(model, args.lr, args.steps)
