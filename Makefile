@@ -150,8 +150,8 @@ ship-dima-%: $(STAMP)
 		--json artifacts/dima_$*/eval_dual.json --markdown artifacts/dima_$*/eval_dual.md
 	$(PY) -m model.evaluate --checkpoint $(RUNS)/dima_$*/checkpoint.pt --data $(DATA) --branch mllm \
 		--json artifacts/dima_$*/eval_mllm.json --markdown artifacts/dima_$*/eval_mllm.md
-	$(PY) -m model.evaluate --checkpoint artifacts/$(CONTROL_NAME)/checkpoint.pt --data $(DATA) \
-		--json artifacts/dima_$*/eval_control.json --markdown artifacts/dima_$*/eval_control.md
+	cp artifacts/$(CONTROL_NAME)/eval.json artifacts/dima_$*/eval_control.json  # ship-$(CONTROL_NAME) scored it
+	cp artifacts/$(CONTROL_NAME)/eval.md artifacts/dima_$*/eval_control.md
 	$(PY) -m model.compare --base artifacts/dima_$*/eval_control.json --model artifacts/dima_$*/eval.json \
 		--json artifacts/dima_$*/compare.json --markdown artifacts/dima_$*/compare.md
 
