@@ -45,7 +45,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    atomic_save(reader_checkpoint(reader, reader_state["step"]), out / READER)  # without the optimiser
+    slim = reader_checkpoint(reader, reader_state["step"], reader_state.get("args"))  # without the optimiser
+    atomic_save(slim, out / READER)
     try:
         manifest = export_folder(model, out, state, args.opt_level, (READER,))
     except ValueError as err:

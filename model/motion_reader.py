@@ -77,9 +77,11 @@ class MotionReader(nn.Module):
         return motion * has_prev.float().view(-1, 1)
 
 
-def reader_checkpoint(reader: MotionReader, step: int) -> dict:
-    """A reader's slim checkpoint (config, weights, step); training adds its optimiser's state."""
-    return {"arch": ARCH, "config": reader.cfg.to_dict(), "model": reader.state_dict(), "step": step}
+def reader_checkpoint(reader: MotionReader, step: int, args: dict | None = None) -> dict:
+    """A reader's slim checkpoint (config, weights, step, and the run's arguments with its training
+    split, as model.train records them); training adds its optimiser's state."""
+    state = {"arch": ARCH, "config": reader.cfg.to_dict(), "model": reader.state_dict(), "step": step}
+    return state | ({"args": args} if args is not None else {})
 
 
 def reader_from_state(state: dict, source: str | Path = "the checkpoint") -> MotionReader:

@@ -96,6 +96,7 @@ def main(argv: list[str] | None = None) -> int:
     maps = split_maps(data, model.ground, map_cache(args.data, model.ground, "train"))
     cur_i, prev_i, targets = motion_pairs(data)
     log = StepLog(args, out_dir, step, 0, False, desc="motion reader")
+    record = vars(args) | {"train_split": data.identity()}
     model.train()
     while step < log.stop_at:
         gen = torch.Generator().manual_seed(args.seed * 1_000_003 + step)
@@ -113,7 +114,7 @@ def main(argv: list[str] | None = None) -> int:
         log.after(step, loss, losses, sched.get_last_lr()[0], {"arc": f"{losses['arc'].item():.3f}"})
         if log.save_due(step):
             training = {"optimizer": opt.state_dict(), "scheduler": sched.state_dict()}
-            atomic_save(reader_checkpoint(model, step) | training, ckpt)
+            atomic_save(reader_checkpoint(model, step, record) | training, ckpt)
     log.close()
     print(f"motion reader: {step} steps -> {ckpt}", file=sys.stderr)
     return 0

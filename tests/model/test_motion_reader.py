@@ -15,6 +15,7 @@ from model.read_status import KEYFRAME_S, ReadStatusPlanner
 from model.train_motion import augment
 from model.train_motion import main as train_motion
 from model.world.camera import CameraRig
+from model.world.reader import WorldReader
 
 
 def test_augment_mirrors_left_right_and_plays_backwards():
@@ -54,6 +55,11 @@ def test_resumed_training_reproduces_the_straight_run(small_world, tmp_path):
         torch.testing.assert_close(a[k], b[k])
     rows = [json.loads(line) for line in (tmp_path / "resumed" / "metrics.jsonl").read_text().splitlines()]
     assert [r["step"] for r in rows] == [1, 2, 3]
+    # the checkpoint says what it was trained on, as model.train's do
+    state = torch.load(tmp_path / "resumed" / "checkpoint.pt", map_location="cpu", weights_only=False)
+    record = state["args"]
+    assert record["steps"] == 3 and record["train_split"]["split"] == "train"
+    assert record["train_split"]["samples"] == len(WorldReader(small_world, "train"))
 
 
 def test_a_checkpoint_of_something_else_is_refused(checkpoints):
