@@ -66,6 +66,20 @@ def init_from(model: torch.nn.Module, path: str) -> dict:
     return state
 
 
+def add_run_options(p: argparse.ArgumentParser, workers: int | None) -> None:
+    """The options every trainer shares: where it runs and how ``start_run`` and ``StepLog`` seed,
+    checkpoint, resume and stop it; ``--workers`` (data-loading processes) where it loads with
+    workers (``workers`` its default; None: it has none)."""
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--device", default="cpu")
+    if workers is not None:
+        p.add_argument("--workers", type=int, default=workers, help="data-loading processes")
+    p.add_argument("--checkpoint-minutes", type=float, default=5.0)
+    p.add_argument("--resume", action="store_true", help="continue from <out>/checkpoint.pt")
+    p.add_argument("--minutes", type=float, default=None, help="stop (with a checkpoint) after this long")
+    p.add_argument("--stop-at", type=int, default=None, help="stop (with a checkpoint) at this step")
+
+
 def start_run(args) -> tuple[bool, int, Path, Path]:
     """(distributed, rank, run folder, its checkpoint path): joins the process group under
     torchrun (gloo on CPU, nccl on GPU) and makes the run folder."""
@@ -170,18 +184,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--steps", type=int, default=20_000)
     p.add_argument("--batch-size", type=int, default=8)
     p.add_argument("--lr", type=float, default=2e-4)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--device", default="cpu")
-    p.add_argument("--workers", type=int, default=2, help="data-loading processes")
-    p.add_argument("--checkpoint-minutes", type=float, default=5.0)
     p.add_argument("--ego-status", action="store_true", help="the paper's '+' variant")
     p.add_argument("--odometry", action="store_true", help="with the visual odometry (model/odometry.py)")
     p.add_argument("--read-status", metavar="READER",
                    help="with --ego-status: train on the status a motion reader reads")  # fmt: skip
-    p.add_argument("--resume", action="store_true")
     p.add_argument("--init-from", metavar="CKPT", help="a fine-tune: start from the weights shared with CKPT")
-    p.add_argument("--minutes", type=float, default=None, help="stop (with a checkpoint) after this long")
-    p.add_argument("--stop-at", type=int, default=None, help="stop (with a checkpoint) at this step")
+    add_run_options(p, workers=2)
     args = p.parse_args(argv)
 
     distributed, rank, out_dir, ckpt = start_run(args)

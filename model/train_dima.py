@@ -34,7 +34,7 @@ from model.heatmap_queries import unseeded
 from model.mllm.cache import BeamCache, ensure_cache
 from model.mllm.checkpoint import load_mllm
 from model.planner import STUDY_PARTS, resize_bev_grid, upgrade_state_dict
-from model.train import StepLog, build_optimizer, epoch_sampler, start_run
+from model.train import StepLog, add_run_options, build_optimizer, epoch_sampler, start_run
 from model.train_mllm import to_device
 from model.world.reader import WorldReader
 
@@ -142,13 +142,7 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--steps", type=int, default=4000)
     p.add_argument("--batch-size", type=int, default=8)
     p.add_argument("--lr", type=float, default=2e-4)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--device", default="cpu")
-    p.add_argument("--workers", type=int, default=1, help="data-loading processes")
-    p.add_argument("--checkpoint-minutes", type=float, default=5.0)
-    p.add_argument("--resume", action="store_true")
-    p.add_argument("--minutes", type=float, default=None, help="stop (with a checkpoint) after this long")
-    p.add_argument("--stop-at", type=int, default=None, help="stop (with a checkpoint) at this step")
+    add_run_options(p, workers=1)
     return p.parse_args(argv)
 
 

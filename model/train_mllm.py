@@ -27,7 +27,7 @@ from model.mllm.criterion import MLLMCriterion
 from model.mllm.data import QADataset, make_collate, qa_pairs
 from model.mllm.lm import resolve
 from model.mllm.tokenizer import load_tokenizer, train_tokenizer
-from model.train import CHECKPOINT, StepLog, build_optimizer, epoch_sampler, start_run
+from model.train import CHECKPOINT, StepLog, add_run_options, build_optimizer, epoch_sampler, start_run
 from model.world.reader import WorldReader
 
 
@@ -63,13 +63,7 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--steps", type=int, default=6000)
     p.add_argument("--batch-size", type=int, default=16)
     p.add_argument("--lr", type=float, default=5e-4)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--device", default="cpu")
-    p.add_argument("--workers", type=int, default=0, help="data-loading processes")
-    p.add_argument("--checkpoint-minutes", type=float, default=5.0)
-    p.add_argument("--resume", action="store_true")
-    p.add_argument("--minutes", type=float, default=None, help="stop (with a checkpoint) after this long")
-    p.add_argument("--stop-at", type=int, default=None, help="stop (with a checkpoint) at this step")
+    add_run_options(p, workers=0)
     return p.parse_args(argv)
 
 

@@ -24,7 +24,7 @@ from model.config import CONFIGS
 from model.ground_map import map_cache, split_maps
 from model.motion_reader import YAW_SCALE, MotionReader, MotionReaderConfig, reader_checkpoint
 from model.odometry import motion_target
-from model.train import StepLog, build_optimizer, start_run
+from model.train import StepLog, add_run_options, build_optimizer, start_run
 from model.world.reader import WorldReader
 
 
@@ -64,12 +64,7 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--steps", type=int, default=3000)
     p.add_argument("--batch-size", type=int, default=32)
     p.add_argument("--lr", type=float, default=2e-3)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--resume", action="store_true", help="continue from <out>/checkpoint.pt")
-    p.add_argument("--minutes", type=float, help="stop (and checkpoint) after this many minutes")
-    p.add_argument("--stop-at", type=int, help="stop (and checkpoint) at this step")
-    p.add_argument("--checkpoint-minutes", type=float, default=5.0)
-    p.add_argument("--device", default="cpu")
+    add_run_options(p, workers=None)
     return p.parse_args(argv)
 
 
