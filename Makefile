@@ -8,7 +8,7 @@ STAMP  := $(VENV)/.installed-$(subst $(comma),-,$(EXTRAS))
 NUSC_STAMP := $(VENV)/.installed-nuscenes
 
 .PHONY: install test lint serve data preview bench-world train-tiny train-tiny_long train-base train-ad_mlp \
-        ship-ad_mlp train-motion train-tiny_read ship-tiny_read results latency bench-service profile-service loadtest fuzz clean train-mllm train-mllm-base ship-mllm loadtest-dual bench-mllm smollm2 export-mllm bench-ask loadtest-ask  # ship-% is a pattern rule: make skips those for .PHONY names
+        ship-ad_mlp train-motion train-tiny_read ship-tiny_read results latency bench-service profile-service loadtest fuzz clean train-mllm ship-mllm loadtest-dual bench-mllm smollm2 export-mllm bench-ask loadtest-ask  # ship-% is a pattern rule: make skips those for .PHONY names
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -100,12 +100,13 @@ train-mllm: $(STAMP)
 	$(PY) -m model.train_mllm --init-from artifacts/tiny/checkpoint.pt --data $(DATA) --out $(MLLM_RUN) \
 		--init-mllm $(RUNS)/mllm_tiny/checkpoint.pt --steps 2200 --lr 4e-4 $(RESUME)
 
-# The MLLM over Base's encoder, which DiMA-Base starts from (make train-dima-base): mllm_tiny's
-# language side (tokenizer, LM, LLM planning head) warm-starts it; its Q-formers and tag pointer
-# learn Base's 160-wide tokens (2,000 steps, 36 minutes on one core after 15 to cache the tokens)
-train-mllm-base: $(STAMP)
-	$(PY) -m model.train_mllm --init-from artifacts/base/checkpoint.pt --init-lm artifacts/mllm_tiny/checkpoint.pt \
-		--data $(DATA) --out $(RUNS)/mllm_base --steps 2000 --lr 4e-4 $(RESUME)
+# The MLLM over another shipped encoder, which DiMA over it starts from: `make train-mllm-base`
+# for DiMA-Base (make train-dima-base). mllm_tiny's language side (tokenizer, LM, LLM planning
+# head) warm-starts it; its Q-formers and tag pointer learn the encoder's tokens (over Base: 2,000
+# steps, 36 minutes on one core after 15 to cache the tokens of 6,000 frames)
+train-mllm-%: $(STAMP)
+	$(PY) -m model.train_mllm --init-from artifacts/$*/checkpoint.pt --init-lm artifacts/mllm_tiny/checkpoint.pt \
+		--data $(DATA) --out $(RUNS)/mllm_$* --steps 2000 --lr 4e-4 $(RESUME)
 
 ship-mllm: $(STAMP)
 	$(PY) -m model.mllm.ship --checkpoint $(MLLM_RUN)/checkpoint.pt --out artifacts/mllm_tiny
@@ -125,8 +126,9 @@ bench-mllm: $(STAMP)
 STAGE2_STEPS ?= 4000
 # NAME is tiny or base: DiMA over artifacts/NAME and the MLLM trained over its encoder
 # (artifacts/mllm_NAME), e.g. `make train-dima-tiny`, `make ship-dima-tiny`
-# INIT_MLLM names another MLLM checkpoint (mllm_base is not shipped: runs/mllm_base/checkpoint.pt)
-INIT_MLLM ?= artifacts/mllm_$*/checkpoint.pt
+# the MLLM: the shipped one where there is one, else make train-mllm-NAME's run (mllm_base is not
+# shipped); INIT_MLLM names another
+INIT_MLLM ?= $(or $(wildcard artifacts/mllm_$*/checkpoint.pt),$(RUNS)/mllm_$*/checkpoint.pt)
 train-dima-%: $(STAMP)
 	$(PY) -m model.train_dima --init-from artifacts/$*/checkpoint.pt --init-mllm $(INIT_MLLM) \
 		--data $(DATA) --out $(RUNS)/dima_$* --steps $(STAGE2_STEPS) $(RESUME)
