@@ -124,8 +124,8 @@ bench-mllm: $(STAMP)
 # beside its control); the control, 50 (it ships as artifacts/tiny_control_4k). The ablation's rows
 # are 1,000 steps each (STAGE2_STEPS=1000).
 STAGE2_STEPS ?= 4000
-# NAME is tiny or base: DiMA over artifacts/NAME and the MLLM trained over its encoder
-# (artifacts/mllm_NAME), e.g. `make train-dima-tiny`, `make ship-dima-tiny`
+# NAME is a shipped planner (tiny, base, tiny_long): DiMA over artifacts/NAME and the MLLM trained
+# over its encoder, e.g. `make train-dima-tiny`, `make ship-dima-tiny`
 # the MLLM: the shipped one where there is one, else make train-mllm-NAME's run (mllm_base is not
 # shipped); INIT_MLLM names another
 INIT_MLLM ?= $(or $(wildcard artifacts/mllm_$*/checkpoint.pt),$(RUNS)/mllm_$*/checkpoint.pt)
