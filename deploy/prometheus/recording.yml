@@ -70,6 +70,11 @@ groups:
         expr: vector(0.2)
         labels:
           model: dima_tiny
+      # DiMA-Base: Base's graph, and the same allowance for its dual mode
+      - record: dima:request_duration_seconds:p99_budget
+        expr: vector(0.8)
+        labels:
+          model: dima_base
 
       # /ask and /v1/chat/completions (the MLLM, with --ask true): what LLM servers chart.
       - record: dima:ask_time_to_first_token_seconds:p50_1m

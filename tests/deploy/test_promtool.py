@@ -93,7 +93,7 @@ def test_alerts_are_labelled_and_explained():
 def test_latency_budget_per_served_model():
     budgets = {r["labels"]["model"]: float(re.fullmatch(r"vector\((.+)\)", r["expr"])[1])
                for r in rules() if r.get("record") == "dima:request_duration_seconds:p99_budget"}  # fmt: skip
-    assert budgets == {"tiny": 0.1, "base": 0.4, "dima_tiny": 0.2}
+    assert budgets == {"tiny": 0.1, "base": 0.4, "dima_tiny": 0.2, "dima_base": 0.8}
     # every planner the image carries has one, or serving it would raise the missing-budget alert
     image = re.findall(r"COPY .*artifacts/(\w+)/planner\.onnx", (ROOT / "Dockerfile").read_text())
     assert image and set(image) <= set(budgets), image
