@@ -121,8 +121,9 @@ bench-mllm: $(STAMP)
 # Stage 2 (issue 15): DiMA over the shipped Tiny and its MLLM, and the control (stage 1 continued
 # from the same init on the same batches for the same steps, without the MLLM).
 # artifacts/dima_tiny is the 4,000-step run on make data's 20,000 frames (144 minutes on one core
-# beside its control); the control, 50 (it ships as artifacts/tiny_control_4k). The ablation's rows
-# are 1,000 steps each (STAGE2_STEPS=1000).
+# beside its control); the control, 50 (it ships as artifacts/tiny_control_4k). artifacts/dima_base
+# is the same over Base and runs/mllm_base (4.8 h, two threads for the last half; its control stays
+# out of git). The ablation's rows are 1,000 steps each (STAGE2_STEPS=1000).
 STAGE2_STEPS ?= 4000
 # NAME is a shipped planner (tiny, base, tiny_long): DiMA over artifacts/NAME and the MLLM trained
 # over its encoder, e.g. `make train-dima-tiny`, `make ship-dima-tiny`
