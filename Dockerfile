@@ -29,8 +29,8 @@ COPY artifacts/tiny/manifest.json artifacts/tiny/planner.onnx artifacts/tiny/pla
 COPY artifacts/base/manifest.json artifacts/base/planner.onnx artifacts/base/planner.int8.onnx ./artifacts/base/
 # DiMA-Tiny (stage 2), served with DIMA_MODELS='["tiny","base","dima_tiny"]': dual.onnx is /plan's dual mode
 COPY artifacts/dima_tiny/manifest.json artifacts/dima_tiny/planner.onnx artifacts/dima_tiny/dual.onnx ./artifacts/dima_tiny/
-# DiMA-Base (stage 2 over Base), the same way: DIMA_MODELS='["tiny","base","dima_tiny","dima_base"]'
-COPY artifacts/dima_base/manifest.json artifacts/dima_base/planner.onnx artifacts/dima_base/dual.onnx ./artifacts/dima_base/
+# DiMA-Base (stage 2 over Base): its planner only, dual.onnx (43 MB) is not in git
+COPY artifacts/dima_base/manifest.json artifacts/dima_base/planner.onnx ./artifacts/dima_base/
 # the MLLM for /ask and /v1/chat/completions, served with DIMA_ASK=true: its torch-free graphs only
 COPY artifacts/mllm_tiny/manifest.json ./artifacts/mllm_tiny/
 COPY artifacts/mllm_tiny/mllm ./artifacts/mllm_tiny/mllm

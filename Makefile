@@ -26,7 +26,7 @@ lint: $(STAMP)
 	$(PY) -m ruff check . && $(PY) -m ruff format --check .
 
 # `make serve` installs what the Dockerfile installs (the serve extra: no torch) and serves the
-# shipped Tiny, Base, DiMA-Tiny and DiMA-Base from artifacts/ on port 8000 (each DiMA's dual.onnx
+# shipped Tiny, Base, DiMA-Tiny and DiMA-Base from artifacts/ on port 8000 (DiMA-Tiny's dual.onnx
 # serves /plan?model=dima_tiny&mode=dual); MODELS='["tiny"]' serves fewer.
 MODELS ?= ["tiny","base","dima_tiny","dima_base"]
 SERVE_STAMP := $(VENV)/.installed-serve

@@ -70,7 +70,7 @@ groups:
         expr: vector(0.2)
         labels:
           model: dima_tiny
-      # DiMA-Base: Base's graph, and the same allowance for its dual mode
+      # DiMA-Base: Base's graph, and the same allowance for its dual mode where it is built
       - record: dima:request_duration_seconds:p99_budget
         expr: vector(0.8)
         labels:
